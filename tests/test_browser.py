@@ -18,7 +18,7 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Pyt
 Image = pytest.importorskip("PIL.Image")
 httpx = pytest.importorskip("httpx")
 
-from volspring.server import WEB_DIR, ServerThread, create_app  # noqa: E402
+from volspring.apps.server import WEB_DIR, ServerThread, create_app  # noqa: E402
 
 if not (WEB_DIR / "node_modules" / "three" / "build" / "three.module.js").is_file():
     pytest.skip("three.js is not installed: run `npm install` in web/", allow_module_level=True)

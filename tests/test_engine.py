@@ -248,7 +248,7 @@ def test_symplectic_explodes_where_implicit_holds():
 # the stability measurement (docs/stability.md) on its cheapest case
 # ---------------------------------------------------------------------------
 def test_stability_module_brackets_the_explicit_limit():
-    from volspring import stability
+    from volspring.validation import stability
 
     model = stability.make_model("cube10", 1e4, 0.3)
     dt = stability.max_stable_dt(model, "symplectic", steps=100)

@@ -1,24 +1,15 @@
-"""Tests of the linear-elastic FEM reference solver (volspring.fem).
+"""Tests of the linear-elastic FEM reference solver (volspring.validation.fem)
+and of the tet mesher it uses (volspring.geometry.tetra).
 
 Meshes are kept small so the whole file runs in a few seconds.
 """
-import importlib.util
-import os
-
 import numpy as np
 import pytest
 
 pytest.importorskip("skfem")
 pytest.importorskip("gmsh")
 
-try:
-    from volspring import fem
-except ImportError:  # package __init__ not importable: load the file itself
-    _p = os.path.join(os.path.dirname(__file__), "..", "python", "volspring",
-                      "fem.py")
-    _spec = importlib.util.spec_from_file_location("volspring_fem", _p)
-    fem = importlib.util.module_from_spec(_spec)
-    _spec.loader.exec_module(fem)
+from volspring.validation import fem  # noqa: E402
 
 
 E = 100.0
@@ -163,7 +154,7 @@ def test_meshing_leaves_sigpipe_ignored():
     # level, and a later write to a closed socket (the server tests) killed
     # the whole test process.
     import signal as _signal
-    from volspring import fem as _fem
+    from volspring.geometry import tetra as _fem
     from volspring import shapes as _shapes
 
     def sigpipe_ignored():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import volspring as vs
-from volspring.mesh import Mesh
+from volspring.geometry.mesh import Mesh
 
 SIZE = 0.1
 

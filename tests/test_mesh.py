@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from volspring import shapes
-from volspring.mesh import (
+from volspring.geometry.mesh import (
     Mesh,
     MeshError,
     TimeSeriesWriter,
@@ -279,7 +279,7 @@ def test_load_checks_and_hints(tmp_path, sphere):
     save(Mesh(sphere.vertices, sphere.faces[:, ::-1]), p)
     with pytest.raises(MeshError, match="inward orientation") as exc:
         load(p)
-    assert "repair with volspring.mesh.repair" in str(exc.value)
+    assert "repair with volspring.repair" in str(exc.value)
     m = load(p, check=False)
     assert m.volume < 0
     check(repair(m))
@@ -395,7 +395,7 @@ def test_refine_region_cube_repeated():
 
 
 def test_refine_faces_two_split_edges():
-    from volspring.mesh import _half_edges, refine_faces
+    from volspring.geometry.mesh import _half_edges, refine_faces
 
     m = shapes.cube(4, size=0.1)
     # pick two faces that are not neighbours but share a neighbour: that

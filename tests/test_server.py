@@ -12,8 +12,8 @@ websockets_sync = pytest.importorskip("websockets.sync.client")
 httpx = pytest.importorskip("httpx")
 
 import volspring as vs  # noqa: E402
-from volspring import server  # noqa: E402
-from volspring.server import HEADER_BYTES, ServerThread, create_app, parse_frame  # noqa: E402
+from volspring.apps import server  # noqa: E402
+from volspring.apps.server import HEADER_BYTES, ServerThread, create_app, parse_frame  # noqa: E402
 
 BACKEND = None  # the real engine (volspring.Model / Material / Realtime)
 
@@ -315,8 +315,8 @@ def test_create_app_rejects_unknown_parameters():
 
 def test_fixed_region_choices():
     v = np.array([[0, 0, 0.0], [0, 0, 0.5], [0, 0, 1.0]])
-    assert server._fixed_region(v, "fraction", 0.1).tolist() == [True, False, False]
-    assert server._fixed_region(v, "plane", 0.6).tolist() == [True, True, False]
+    assert server.fixed_region(v, "fraction", 0.1).tolist() == [True, False, False]
+    assert server.fixed_region(v, "plane", 0.6).tolist() == [True, True, False]
     for args in (("fraction", 1.5), ("plane", 2.0), ("plane", -1.0), ("wedge", 0.1)):
         with pytest.raises(server.BadMessage):
-            server._fixed_region(v, *args)
+            server.fixed_region(v, *args)

@@ -3,7 +3,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from volspring import shapes
-from volspring.mesh import Mesh, check, check_report
+from volspring.geometry.mesh import Mesh, check, check_report
 
 
 def min_angles_deg(mesh: Mesh) -> np.ndarray:

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from volspring import validate
+from volspring.validation import validate
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,14 @@ stiffness comes from real material parameters. See docs/model.md.
     model = vs.Model(mesh, vs.Material(E=100.0, nu=0.3, mass=0.1),
                      fixed=mesh.vertices[:, 2] < -0.0499)
     u = model.solve_static(forces)
+
+The library is this package's top level (``core``, ``realtime``) and
+:mod:`volspring.geometry`; :mod:`volspring.validation` holds the research
+code and :mod:`volspring.apps` the command line and the browser demo.
 """
-from . import shapes  # noqa: F401
-from .mesh import Mesh, MeshError, load, save, repair, check  # noqa: F401
+from . import geometry  # noqa: F401
+from .geometry import shapes  # noqa: F401
+from .geometry.mesh import Mesh, MeshError, load, save, repair, check  # noqa: F401
 from .core import Material, Model, Simulation, VolumeMassSpring  # noqa: F401
 
 try:  # the real-time loop is optional in builds without threads

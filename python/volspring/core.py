@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _core
-from .mesh import Mesh
+from .geometry.mesh import Mesh
 
 Material = _core.Material
 

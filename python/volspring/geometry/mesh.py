@@ -52,7 +52,7 @@ DEGENERATE_REL_AREA = 1e-10
 #: Vertices closer than this fraction of the bounding-box diagonal are merged.
 MERGE_REL_TOL = 1e-9
 
-_REPAIR_HINT = "call volspring.mesh.repair(mesh)"
+_REPAIR_HINT = "call volspring.repair(mesh)"
 _MAX_LIST = 5
 
 
@@ -111,7 +111,7 @@ class Mesh:
         if f.ndim != 2 or f.shape[1] != 3:
             raise MeshError(
                 f"faces must have shape (m, 3) (triangles), got {f.shape}; "
-                "triangulate polygons first (volspring.mesh.load does)"
+                "triangulate polygons first (volspring.load does)"
             )
         if f.dtype.kind == "f":
             if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
@@ -425,7 +425,7 @@ def _open_hint(mesh: Mesh) -> str:
             f"{_REPAIR_HINT} to merge them, which may close the surface"
         )
     return (
-        "volspring.mesh.repair(mesh) fills only tiny holes (3 or 4 edges); larger holes must be closed "
+        "volspring.repair(mesh) fills only tiny holes (3 or 4 edges); larger holes must be closed "
         "when the mesh is made"
     )
 
@@ -776,11 +776,11 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
             try:
                 repair(mesh)
                 how = (
-                    "repair with volspring.mesh.repair: "
-                    f"volspring.mesh.repair(volspring.mesh.load({str(p)!r}, check=False))"
+                    "repair with volspring.repair: "
+                    f"volspring.repair(volspring.load({str(p)!r}, check=False))"
                 )
             except MeshError as exc:
-                how = f"volspring.mesh.repair cannot mend it ({exc})"
+                how = f"volspring.repair cannot mend it ({exc})"
             raise MeshError(
                 f"mesh {str(p)!r} is not a closed outward surface:\n"
                 + "\n".join(f"- {q}" for q in problems)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import shapes
-from .core import Material, Model, Simulation
-from .mesh import Mesh, refine_region
+from ..geometry import shapes
+from ..core import Material, Model, Simulation
+from ..geometry.mesh import Mesh, refine_region
 
 # --------------------------------------------------------------------------
 # paper values
@@ -241,7 +241,7 @@ def vmss_model(points, tets, n_surface, material, fixed_surface):
 
 
 def speed(quick: bool = False) -> dict:
-    from . import fem
+    from ..geometry.tetra import tet_mesh_from_surface
     steps = 40 if quick else 150
     dt = 0.01
     rows = []
@@ -253,7 +253,7 @@ def speed(quick: bool = False) -> dict:
             model = Model(mesh, mat, scheme=scheme, fixed=fixed, gravity=(0, 0, -9.81))
             row[f"scheme_{scheme}"] = _time_sim(model, steps, dt)
         try:
-            P, T = fem.tet_mesh_from_surface(mesh.vertices, mesh.faces)
+            P, T = tet_mesh_from_surface(mesh.vertices, mesh.faces)
             vm = vmss_model(P, T, mesh.n_vertices, mat, fixed)
             if vm is not None:
                 row["vmss_nodes"] = int(len(P))
@@ -468,6 +468,19 @@ def _strip(obj):
     return obj
 
 
+def figure6(out, quick: bool = False, force: float = 0.2) -> dict:
+    """Compute the Figure 6 poke (uniform vs runtime weights, :func:`locality`),
+    draw it to `out` and write the numbers beside it (same name, .json)."""
+    from . import figures
+    lo = locality(quick=quick, force=force)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figures.plot_figure6(lo, out)
+    nums = _strip(lo)
+    out.with_suffix(".json").write_text(json.dumps(nums, indent=1))
+    return nums
+
+
 def _source_version() -> str:
     """The git commit of the source tree (with '+changes' if it has
     uncommitted changes), or 'unknown'."""
@@ -522,7 +535,7 @@ def run(out, quick: bool = False, progress: bool = True, only=None) -> dict:
     if "locality" in raw:
         plots["locality"] = figures.plot_figure6(raw["locality"], out / "figure6.png")
     if "table1" in raw:
-        plots["table1"] = figures.plot_table1(raw["table1"], out / "table1_modulus.png")
+        plots["table1"] = figures.plot_table1(raw["table1"], out / "table1_modulus.png", paper=PAPER_TABLE1)
     for key, val in raw.items():
         results[key] = _strip(val)
     results["plots"] = {k: Path(v).name for k, v in plots.items()}

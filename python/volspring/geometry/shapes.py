@@ -1,7 +1,7 @@
 """Procedural test and demo shapes.
 
-Every function returns a :class:`volspring.mesh.Mesh` that is closed,
-manifold and outward (it passes :func:`volspring.mesh.check`). Units are
+Every function returns a :class:`volspring.Mesh` that is closed,
+manifold and outward (it passes :func:`volspring.check`). Units are
 metres.
 
 - :func:`box`, :func:`cube`: regular grids on the faces of a box

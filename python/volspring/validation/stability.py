@@ -28,8 +28,8 @@ from typing import Dict, Iterable, List, Optional, Sequence
 
 import numpy as np
 
-from . import shapes
-from .core import Material, Model, Simulation
+from ..geometry import shapes
+from ..core import Material, Model, Simulation
 
 __all__ = ["INTEGRATORS", "make_model", "is_stable", "max_stable_dt", "stability_table",
            "markdown_table", "main"]

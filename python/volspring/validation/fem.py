@@ -1,8 +1,9 @@
 """Linear-elastic finite-element reference solver (validation only).
 
 This module is the "ground truth" the mass-spring engine is compared with
-(MODEL.md section 9, "Against FEM").  It is deliberately independent of the
-rest of the package: every function takes and returns plain numpy arrays.
+(MODEL.md section 9, "Against FEM").  It is independent of the engine:
+every function takes and returns plain numpy arrays; the tet mesher comes
+from :mod:`volspring.geometry.tetra` (re-exported here).
 
 Pipeline
 --------
@@ -42,9 +43,9 @@ from __future__ import annotations
 import time
 from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
-import signal
-
 import numpy as np
+
+from ..geometry.tetra import check_closed_surface, tet_mesh_from_surface  # noqa: F401  (re-exported)
 
 __all__ = [
     "box_surface",
@@ -158,154 +159,6 @@ def _icosphere_level_for(radius, h):
     # level-0 edge length on the unit sphere is ~1.0515; it halves per level
     edge0 = 1.0515 * radius
     return max(0, int(np.ceil(np.log2(edge0 / h) - 1e-9)))
-
-
-def check_closed_surface(vertices, faces) -> Dict[str, Any]:
-    """Return basic facts about a triangle surface: closed (every edge used
-    exactly twice, once in each direction), enclosed volume (positive for
-    outward orientation), unused vertices."""
-    V = np.asarray(vertices, float)
-    F = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key_dir = {tuple(x) for x in e.tolist()}
-    closed = (len(key_dir) == len(e)
-              and all((b, a) in key_dir for a, b in key_dir))
-    vol = np.einsum("ij,ij->i", V[F[:, 0]],
-                    np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0
-    unused = np.setdiff1d(np.arange(len(V)), np.unique(F))
-    return {"closed": bool(closed), "volume": float(vol),
-            "unused_vertices": unused}
-
-
-# ---------------------------------------------------------------------------
-# Tetrahedral meshing
-# ---------------------------------------------------------------------------
-
-def _mean_edge_length(V, F):
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    return float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
-
-
-def tet_mesh_from_surface(vertices, faces, target_size=None,
-                          keep_surface=True, optimize=True,
-                          ) -> Tuple[np.ndarray, np.ndarray]:
-    """Tetrahedralise the interior of a closed triangle surface with gmsh.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float, faces : (m, 3) int
-        Closed, outward-oriented triangle surface; every vertex must be used.
-    target_size : float, optional
-        Maximum tet edge length (``Mesh.CharacteristicLengthMax``).  Defaults
-        to the mean surface edge length.  With ``keep_surface=True`` the
-        element size near the surface follows the surface triangles.
-    keep_surface : bool
-        True: the input triangles are the boundary mesh, unchanged; then
-        ``points[:n] == vertices`` exactly and no node is added on the
-        surface.  False: the surface is re-meshed at ``target_size``
-        (classifySurfaces/createGeometry; the surface nodes then differ
-        from the input vertices).
-    optimize : bool
-        Run gmsh's tetrahedral quality optimiser (boundary nodes never move).
-
-    Returns
-    -------
-    points : (N, 3) float, tets : (T, 4) int (positively oriented).
-    """
-    import gmsh  # imported lazily: heavy, and only needed here
-
-    V = np.ascontiguousarray(vertices, dtype=float)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-        raise ValueError("vertices must be (n,3) and faces (m,3)")
-    info = check_closed_surface(V, F)
-    if not info["closed"]:
-        raise ValueError("surface is not closed and consistently oriented")
-    if keep_surface and len(info["unused_vertices"]):
-        raise ValueError("%d vertices are not used by any face"
-                         % len(info["unused_vertices"]))
-    if info["volume"] <= 0:
-        raise ValueError("surface is inward-oriented (negative volume)")
-    n = len(V)
-    if target_size is None:
-        target_size = _mean_edge_length(V, F)
-
-    # gmsh's initialize resets SIGPIPE (and SIGINT) to their defaults at the
-    # C level; Python relies on SIGPIPE being ignored, or the first write to
-    # a closed socket kills the whole process. Restore both afterwards.
-    sigint = signal.getsignal(signal.SIGINT)
-    gmsh.initialize(["-nopopup"], readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.NumThreads", 1)
-        gmsh.model.add("volspring_fem")
-        gmsh.model.addDiscreteEntity(2, 1)
-        gmsh.model.mesh.addNodes(2, 1, np.arange(1, n + 1), V.ravel())
-        gmsh.model.mesh.addElementsByType(1, 2, [], (F + 1).ravel())
-        gmsh.option.setNumber("Mesh.CharacteristicLengthMax",
-                              float(target_size))
-        gmsh.option.setNumber("Mesh.Optimize", 1 if optimize else 0)
-        if keep_surface:
-            loop = gmsh.model.geo.addSurfaceLoop([1])
-            gmsh.model.geo.addVolume([loop])
-            gmsh.model.geo.synchronize()
-        else:
-            gmsh.model.mesh.classifySurfaces(40 * np.pi / 180, True, True,
-                                             np.pi)
-            gmsh.model.mesh.createGeometry()
-            surfs = [s[1] for s in gmsh.model.getEntities(2)]
-            loop = gmsh.model.geo.addSurfaceLoop(surfs)
-            gmsh.model.geo.addVolume([loop])
-            gmsh.model.geo.synchronize()
-            gmsh.option.setNumber("Mesh.CharacteristicLengthMin",
-                                  float(target_size) * 0.5)
-            gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        gmsh.model.mesh.generate(3)
-        tags, coords, _ = gmsh.model.mesh.getNodes()
-        _, tet_nodes = gmsh.model.mesh.getElementsByType(4)
-    finally:
-        gmsh.finalize()
-        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, sigint)
-
-    tags = np.asarray(tags, dtype=np.int64)
-    coords = np.asarray(coords, float).reshape(-1, 3)
-    tet_tags = np.asarray(tet_nodes, dtype=np.int64).reshape(-1, 4)
-    if len(tet_tags) == 0:
-        raise RuntimeError("gmsh produced no tetrahedra")
-
-    # keep only nodes used by tets; surface tags 1..n first, in input order
-    used = np.unique(tet_tags)
-    order = np.argsort(tags)
-    tags, coords = tags[order], coords[order]
-    pos = np.searchsorted(tags, used)
-    used_coords = coords[pos]
-    lut = np.full(tags.max() + 1, -1, dtype=np.int64)
-    if keep_surface:
-        if not np.all(np.isin(np.arange(1, n + 1), used)):
-            raise RuntimeError("some surface vertices are not in the tet mesh")
-        interior = used[used > n]
-        lut[np.arange(1, n + 1)] = np.arange(n)
-        lut[interior] = n + np.arange(len(interior))
-        points = np.empty((n + len(interior), 3))
-        points[:n] = V
-        points[n:] = used_coords[used > n]
-        got = used_coords[used <= n]
-        if got.shape != V.shape or np.abs(got - V).max() > 1e-12 * (
-                1 + np.abs(V).max()):
-            raise RuntimeError("gmsh moved surface nodes")
-    else:
-        lut[used] = np.arange(len(used))
-        points = used_coords
-    tets = lut[tet_tags]
-
-    # orient positively
-    d = points[tets]
-    vol = np.einsum("ij,ij->i", d[:, 1] - d[:, 0],
-                    np.cross(d[:, 2] - d[:, 0], d[:, 3] - d[:, 0]))
-    neg = vol < 0
-    tets[neg] = tets[neg][:, [0, 2, 1, 3]]
-    return points, tets
 
 
 # ---------------------------------------------------------------------------

@@ -1,8 +1,8 @@
-"""Plots of the validation (matplotlib, Agg backend) and the paper's
-Figure 6 comparison (`volspring figure6 --out figure6.png`)."""
+"""Plots of the validation (matplotlib, Agg backend), including the paper's
+Figure 6 comparison. Drawing only: every function takes results computed
+elsewhere (:mod:`.validate`) and a path; nothing here runs an experiment."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -44,16 +44,17 @@ def _surface(ax, V, F, values, cmap, vmin, vmax, view=(25, -60), light=True):
     return plt.cm.ScalarMappable(norm=norm, cmap=cmap)
 
 
-def plot_table1(t1: dict, path) -> Path:
+def plot_table1(t1: dict, path, paper: dict) -> Path:
+    """E re-extracted against the node count; ``paper`` maps nodes to
+    {E: E_apparent} (the paper's Table 1, drawn as black triangles)."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, E in zip(axes, (67.0, 100.0)):
         for s, d, st in (("A", "normal", "s--"), ("A", "radial", "s:"), ("B", "normal", "o-"), ("B", "radial", "o:")):
             rows = [r for r in t1["rows"] if r["E_input"] == E and r["scheme"] == s and r["discretisation"] == d]
             ax.plot([r["nodes"] for r in rows], [r["E_apparent"] for r in rows], st, label=f"Scheme {s}, {d}")
-        from .validate import PAPER_TABLE1
-        ks = sorted(PAPER_TABLE1)
-        ax.plot(ks, [PAPER_TABLE1[k][E] for k in ks], "k^", ms=8, label="paper")
+        ks = sorted(paper)
+        ax.plot(ks, [paper[k][E] for k in ks], "k^", ms=8, label="paper")
         ax.axhline(E, color="gray", lw=0.8)
         ax.set_xscale("log")
         ax.set_xlabel("nodes")
@@ -163,7 +164,6 @@ def plot_figure6(lo: dict, path) -> Path:
     plt = _plt()
     mesh = lo["_mesh"]
     V, F = mesh.vertices, mesh.faces
-    from .core import Model, Material  # noqa: F401  (normals from the mesh below)
     fn = mesh.face_normals * mesh.face_areas[:, None]
     N = np.zeros_like(V)
     for k in range(3):
@@ -191,16 +191,3 @@ def plot_figure6(lo: dict, path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
-
-
-def figure6(out, quick: bool = False, force: float = 0.2) -> dict:
-    """Compute the Figure 6 poke (uniform vs runtime weights), draw it to
-    `out` and write the numbers beside it (same name, .json)."""
-    from .validate import _strip, locality
-    lo = locality(quick=quick, force=force)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    plot_figure6(lo, out)
-    nums = _strip(lo)
-    out.with_suffix(".json").write_text(json.dumps(nums, indent=1))
-    return nums

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import shapes
-from .core import Material, Model
+from ..geometry import shapes
+from ..core import Material, Model
 
 
 def top_pressure_forces(mesh, sigma: float, z_top: float, tol: float = 1e-9) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 
 
 def _shape(args):
-    from . import shapes, load
+    from ..geometry import load, shapes
     name = args.shape
     if name == "cube":
         mesh = shapes.cube(n=args.n, size=args.size)
@@ -35,7 +35,7 @@ def _shape(args):
 
 
 def _model(args):
-    from .core import Material, Model
+    from ..core import Material, Model
     mesh, fixed = _shape(args)
     gravity = (0.0, 0.0, -9.81) if getattr(args, "gravity", False) else (0.0, 0.0, 0.0)
     return Model(mesh, Material(E=args.E, nu=args.nu, mass=args.mass, skin=args.skin), scheme=args.scheme,
@@ -86,7 +86,7 @@ def cmd_info(args):
 
 
 def cmd_modulus(args):
-    from .experiments import modulus_extraction
+    from ..validation.experiments import modulus_extraction
     r = modulus_extraction(n=args.n, E=args.E, nu=args.nu, scheme=args.scheme,
                            discretisation=args.discretisation, size=args.size, weights=args.weights)
     if args.json:
@@ -99,8 +99,8 @@ def cmd_modulus(args):
 
 
 def cmd_simulate(args):
-    from .core import Simulation
-    from .mesh import TimeSeriesWriter
+    from ..core import Simulation
+    from ..geometry.mesh import TimeSeriesWriter
     from tqdm import tqdm
     model = _model(args)
     sim = Simulation(model, dt=args.dt, integrator=args.integrator)
@@ -129,8 +129,8 @@ def cmd_simulate(args):
 
 
 def cmd_bench(args):
-    from . import shapes
-    from .core import Material, Model, Simulation
+    from ..geometry import shapes
+    from ..core import Material, Model, Simulation
     cases = [("cube n=20", shapes.cube(n=20), None), ("cube n=40", shapes.cube(n=40), None),
              ("breast", shapes.breast(), "breast")]
     if args.quick:
@@ -167,7 +167,7 @@ def cmd_demo(args):
 
 
 def cmd_validate(args):
-    from .validate import run
+    from ..validation.validate import run
     r = run(args.out, quick=args.quick, progress=not args.json)
     if args.json:
         print(json.dumps(r))
@@ -177,7 +177,7 @@ def cmd_validate(args):
 
 
 def cmd_figure6(args):
-    from .figures import figure6
+    from ..validation.validate import figure6
     r = figure6(args.out, quick=args.quick, force=args.force)
     print(json.dumps({k: {kk: vv for kk, vv in v.items()} for k, v in r["weights"].items()}))
     return 0

@@ -1,0 +1,2 @@
+"""Applications built on the library: the ``volspring`` command
+(:mod:`.cli`) and the browser demo (:mod:`.server`)."""

@@ -1,0 +1,198 @@
+"""The simulation the demo server hosts: one model, its parameters and its
+:class:`volspring.Realtime` loop, behind a lock. No web code here: the
+app (:mod:`.app`) calls these methods from worker threads and the event
+loop."""
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from .protocol import BadMessage, pack_frame
+
+__all__ = ["DEFAULTS", "MODELS", "SimulationHost", "builtin_model", "fixed_region"]
+
+#: Built-in model names (anything else is read as a mesh file path).
+MODELS = ("breast", "cube", "sphere")
+#: Starting parameters of the hosted simulation.
+DEFAULTS = dict(E=3000.0, nu=0.45, mass=0.5, scheme="B", gravity=True, weights="runtime",
+                radius=0.02, rate_hz=1000.0)
+
+
+def fixed_region(vertices: np.ndarray, mode: str = "fraction", value: float = 0.1,
+                 axis: str = "z") -> np.ndarray:
+    """Nodes held fixed: ``mode="fraction"``: the lowest ``value`` fraction of
+    the extent along ``axis``; ``mode="plane"``: all nodes with coordinate
+    ``<= value`` (metres) along ``axis``. Raises :class:`BadMessage`."""
+    if axis not in ("x", "y", "z"):
+        raise BadMessage(f"fixed-region axis must be x, y or z, got {axis!r}")
+    c = vertices[:, "xyz".index(axis)]
+    if not math.isfinite(value):
+        raise BadMessage("the fixed-region value must be a finite number")
+    if mode == "fraction":
+        if not 0.0 < value < 1.0:
+            raise BadMessage(f"the fixed fraction must be between 0 and 1 (exclusive), got {value}")
+        lo, hi = float(c.min()), float(c.max())
+        fixed = c <= lo + value * (hi - lo) + 1e-12
+    elif mode == "plane":
+        fixed = c <= value
+    else:
+        raise BadMessage(f"fixed-region mode must be 'fraction' or 'plane', got {mode!r}")
+    if not fixed.any():
+        raise BadMessage(f"no node lies below the cutting plane ({axis} <= {value:g} m); "
+                         f"the mesh spans {axis} = {c.min():.4g} .. {c.max():.4g} m")
+    if fixed.all():
+        raise BadMessage(f"every node lies below the cutting plane ({axis} <= {value:g} m); "
+                         "nothing would be left free to move")
+    return fixed
+
+
+def builtin_model(vs, name: str):
+    """(mesh, fixed mask, label) for a built-in model name or a mesh file path."""
+    if name == "breast":
+        mesh = vs.shapes.breast()
+        return mesh, np.asarray(vs.shapes.base_nodes(mesh), bool), "breast"
+    if name == "cube":
+        mesh = vs.shapes.cube(n=10, size=0.1)
+        z = mesh.vertices[:, 2]
+        return mesh, z < z.min() + 1e-6, "cube"
+    if name == "sphere":
+        mesh = vs.shapes.icosphere(subdivisions=3, radius=0.05)
+        return mesh, fixed_region(mesh.vertices, "fraction", 0.15), "sphere"
+    p = Path(name)
+    mesh = vs.load(p)
+    return mesh, fixed_region(mesh.vertices, "fraction", 0.1), p.name
+
+
+class SimulationHost:
+    """The one simulation the server runs: mesh, parameters, Realtime loop.
+
+    ``backend`` is the module with ``Model``, ``Material``, ``Realtime``,
+    ``shapes`` and ``load`` (``volspring`` itself by default).
+    """
+
+    def __init__(self, backend, mesh, fixed, label="model", **params):
+        self.vs = backend
+        self.params = dict(DEFAULTS)
+        self.params.update(params)
+        self.lock = threading.RLock()
+        self.rt = None
+        self.model = None
+        self.generation = 0
+        self._install(mesh, np.asarray(fixed, bool), label)
+
+    # -- building
+    def _build(self, mesh, fixed):
+        vs, p = self.vs, self.params
+        material = vs.Material(E=float(p["E"]), nu=float(p["nu"]), mass=float(p["mass"]), skin=0.0)
+        gravity = (0.0, 0.0, -9.81) if p["gravity"] else (0.0, 0.0, 0.0)
+        model = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=gravity)
+        rt = vs.Realtime(model, rate_hz=float(p["rate_hz"]), radius=float(p["radius"]),
+                         weights=p["weights"])
+        return model, rt
+
+    def _install(self, mesh, fixed, label):
+        model, rt = self._build(mesh, fixed)
+        with self.lock:
+            old = self.rt
+            self.mesh, self.fixed, self.label = mesh, fixed, label
+            self.model, self.rt = model, rt
+            self.rest = np.asarray(model.rest_positions, np.float32)
+            self.triangles = np.asarray(model.triangles, np.int64)
+            self.generation += 1
+        if old is not None:
+            old.stop()
+
+    def rebuild(self, **changes):
+        """Rebuild the model with changed parameters; on failure keep the old
+        model and parameters and re-raise."""
+        with self.lock:
+            saved = dict(self.params)
+            self.params.update(changes)
+            try:
+                # stop the old loop first: two 1 kHz loops on a small machine would slow both
+                if self.rt is not None:
+                    self.rt.stop()
+                    self.rt = None
+                self._install(self.mesh, self.fixed, self.label)
+            except Exception:
+                self.params = saved
+                if self.rt is None:
+                    self._install(self.mesh, self.fixed, self.label)
+                raise
+
+    def replace_mesh(self, mesh, fixed, label):
+        with self.lock:
+            old = (self.mesh, self.fixed, self.label)
+            if self.rt is not None:
+                self.rt.stop()
+                self.rt = None
+            try:
+                self._install(mesh, fixed, label)
+            except Exception:
+                self._install(*old)
+                raise
+
+    def stop(self):
+        with self.lock:
+            if self.rt is not None:
+                self.rt.stop()
+                self.rt = None
+
+    # -- live settings
+    def set_weights(self, mode):
+        with self.lock:
+            self.rt.set_weights_mode(mode)
+            self.params["weights"] = mode
+
+    def set_radius(self, r):
+        with self.lock:
+            self.rt.set_radius(r)
+            self.params["radius"] = r
+
+    def probe(self, position):
+        with self.lock:
+            if self.rt is not None:
+                self.rt.set_device(tuple(float(c) for c in position))
+
+    def release(self):
+        with self.lock:
+            if self.rt is not None:
+                self.rt.release()
+
+    # -- output
+    def topology(self) -> Dict[str, Any]:
+        with self.lock:
+            return dict(type="topology", generation=self.generation, label=self.label,
+                        n=int(len(self.rest)), triangles=self.triangles.ravel().tolist(),
+                        fixed=self.fixed.astype(int).tolist(),
+                        rest=np.round(self.rest.astype(np.float64), 6).ravel().tolist())
+
+    def stats(self) -> Dict[str, float]:
+        with self.lock:
+            if self.rt is None:
+                return {}
+            return {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
+                    for k, v in dict(self.rt.stats()).items()}
+
+    def state(self) -> Dict[str, Any]:
+        p = self.params
+        return dict(type="state", generation=self.generation, label=self.label,
+                    n=int(len(self.rest)), E=p["E"], nu=p["nu"], mass=p["mass"], scheme=p["scheme"],
+                    gravity=bool(p["gravity"]), weights=p["weights"], radius=p["radius"],
+                    stats=self.stats())
+
+    def frame(self, counter: int) -> Optional[bytes]:
+        """The current state as a binary frame, or None when no loop runs."""
+        with self.lock:
+            rt = self.rt
+            if rt is None:
+                return None
+            pos = rt.positions()
+            force = np.asarray(rt.feedback_force(), np.float64)
+            cp = rt.contact_point()
+            st = rt.stats()
+        return pack_frame(counter, pos, force, cp, st)

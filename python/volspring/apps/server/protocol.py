@@ -1,0 +1,170 @@
+"""The demo's wire format: binary frames (server -> page) and JSON control
+messages (page -> server). No I/O here: pure encoding, decoding and
+validation, shared by the server, the tests and (in JS) web/main.js.
+
+Binary frame layout (little endian)::
+
+    uint32 magic 'VSPF' | uint32 frame counter | uint32 n nodes | uint32 flags (bit 0: contact)
+    float32 force x, y, z [N] | float32 contact x, y, z [m] (NaN without contact)
+    float32 rate_hz, step_median_us, step_p99_us, volume_deviation_percent, sim time [s], overruns
+    float32 positions[n * 3] [m]
+
+Client -> server messages (JSON objects, at most :data:`MAX_MESSAGE_BYTES`)::
+
+    {"type": "probe", "position": [x, y, z]}   {"type": "release"}
+    {"type": "material", "E": .., "nu": .., "mass": ..}   (any subset)
+    {"type": "scheme", "scheme": "A" | "B"}    {"type": "weights", "mode": "uniform" | "runtime"}
+    {"type": "radius", "r": ..}   {"type": "gravity", "on": true | false}   {"type": "reset"}
+    {"type": "ping"}   {"type": "ack"} (after each frame: turns on flow control for this client)
+
+Server -> client text messages: ``{"type": "topology", ...}``,
+``{"type": "state", ...}`` (parameters and stats, about once a second and
+after a change), ``{"type": "error", "message": ...}``, ``{"type": "pong"}``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import Any, Dict, Mapping, Optional, Sequence
+
+import numpy as np
+
+__all__ = ["FRAME_MAGIC", "FRAME_HEADER", "HEADER_BYTES", "MAX_MESSAGE_BYTES", "LIMITS",
+           "MESSAGE_TYPES", "BadMessage", "pack_frame", "parse_frame", "parse_message"]
+
+#: First four bytes of every binary frame.
+FRAME_MAGIC = b"VSPF"
+#: struct format of the binary frame header (64 bytes).
+FRAME_HEADER = "<4sIII12f"
+HEADER_BYTES = struct.calcsize(FRAME_HEADER)
+#: Largest client message accepted (larger ones get an error).
+MAX_MESSAGE_BYTES = 64 * 1024
+#: Accepted ranges of the numeric parameters a page may set.
+LIMITS = dict(E=(1.0, 1.0e7), nu=(0.0, 0.495), mass=(1e-4, 100.0), radius=(1e-4, 0.5))
+#: Largest distance of a probe position from the origin, m.
+MAX_PROBE_DISTANCE = 10.0
+#: Every message type a client may send.
+MESSAGE_TYPES = ("probe", "release", "material", "scheme", "weights", "radius", "gravity",
+                 "reset", "ping", "ack")
+_STATS = ("rate_hz", "step_median_us", "step_p99_us", "volume_deviation_percent", "time", "overruns")
+
+
+class BadMessage(ValueError):
+    """A client message that cannot be used; its text goes back to the client."""
+
+
+# --------------------------------------------------------------------------- frames
+
+def pack_frame(counter: int, positions: np.ndarray, force: Sequence[float],
+               contact_point: Optional[Sequence[float]], stats: Mapping[str, Any]) -> bytes:
+    """Encode one binary frame (the layout in the module docstring)."""
+    pos = np.ascontiguousarray(positions, dtype="<f4")
+    flags = 0 if contact_point is None else 1
+    c = (math.nan,) * 3 if contact_point is None else tuple(float(x) for x in contact_point)
+    g = lambda k: float(stats.get(k, 0.0) or 0.0)  # noqa: E731
+    head = struct.pack(FRAME_HEADER, FRAME_MAGIC, counter & 0xFFFFFFFF, len(pos), flags,
+                       *(float(x) for x in force), *c, *(g(k) for k in _STATS))
+    return head + pos.tobytes()
+
+
+def parse_frame(data: bytes) -> Dict[str, Any]:
+    """Decode one binary frame (used by the tests; the page does the same in JS)."""
+    if len(data) < HEADER_BYTES:
+        raise ValueError(f"frame of {len(data)} bytes is shorter than the {HEADER_BYTES}-byte header")
+    magic, counter, n, flags, *f = struct.unpack_from(FRAME_HEADER, data)
+    if magic != FRAME_MAGIC:
+        raise ValueError(f"bad frame magic {magic!r}")
+    pos = np.frombuffer(data, dtype="<f4", offset=HEADER_BYTES)
+    if pos.size != 3 * n:
+        raise ValueError(f"frame holds {pos.size} floats, expected {3 * n}")
+    return dict(counter=counter, n=n, contact=bool(flags & 1), force=np.array(f[0:3]),
+                contact_point=np.array(f[3:6]) if flags & 1 else None,
+                stats=dict(zip(_STATS, f[6:12])), positions=pos.reshape(n, 3))
+
+
+# --------------------------------------------------------------------------- messages
+
+def _reject_constant(name):
+    raise BadMessage(f"non-finite number {name} is not allowed")
+
+
+def _number(msg, key, lo=None, hi=None, required=True):
+    if key not in msg:
+        if required:
+            raise BadMessage(f"'{msg.get('type')}' message needs a number field {key!r}")
+        return None
+    v = msg[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise BadMessage(f"field {key!r} must be a number, got {type(v).__name__}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise BadMessage(f"field {key!r} must be finite")
+    if lo is not None and not (lo <= v <= hi):
+        raise BadMessage(f"field {key!r} = {v:g} is out of range [{lo:g}, {hi:g}]")
+    return v
+
+
+def _choice(msg, key, allowed, what):
+    v = msg.get(key)
+    if v not in allowed:
+        raise BadMessage(f"{what} must be " + " or ".join(f'"{a}"' for a in allowed) + f", got {v!r}")
+    return v
+
+
+def _probe(msg):
+    p = msg.get("position")
+    if not isinstance(p, list) or len(p) != 3:
+        raise BadMessage("'probe' needs 'position': a list of three numbers [x, y, z] in metres")
+    xyz = [_number({"type": "probe", "c": c}, "c") for c in p]
+    if max(abs(c) for c in xyz) > MAX_PROBE_DISTANCE:
+        raise BadMessage(f"probe position is more than {MAX_PROBE_DISTANCE:g} m from the origin")
+    return dict(type="probe", position=xyz)
+
+
+def _material(msg):
+    out = {k: _number(msg, k, *LIMITS[k], required=False) for k in ("E", "nu", "mass")}
+    out = {k: v for k, v in out.items() if v is not None}
+    if not out:
+        raise BadMessage("'material' needs at least one of 'E', 'nu', 'mass'")
+    return dict(type="material", **out)
+
+
+def _gravity(msg):
+    on = msg.get("on")
+    if not isinstance(on, bool):
+        raise BadMessage("'gravity' needs 'on': true or false")
+    return dict(type="gravity", on=on)
+
+
+_PARSERS = {
+    "probe": _probe,
+    "material": _material,
+    "scheme": lambda m: dict(type="scheme", scheme=_choice(m, "scheme", ("A", "B"), "'scheme'")),
+    "weights": lambda m: dict(type="weights", mode=_choice(m, "mode", ("uniform", "runtime"), "'weights' mode")),
+    "radius": lambda m: dict(type="radius", r=_number(m, "r", *LIMITS["radius"])),
+    "gravity": _gravity,
+}
+
+
+def parse_message(text: str) -> Dict[str, Any]:
+    """Parse and validate one client message; raise :class:`BadMessage`
+    with a sentence for the client."""
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_MESSAGE_BYTES:
+        raise BadMessage(f"message too large ({len(text)} characters; the limit is {MAX_MESSAGE_BYTES} bytes)")
+    try:
+        msg = json.loads(text, parse_constant=_reject_constant)
+    except BadMessage:
+        raise
+    except (ValueError, RecursionError) as exc:
+        raise BadMessage(f"malformed JSON: {exc}") from None
+    if not isinstance(msg, dict):
+        raise BadMessage(f"a message must be a JSON object, got {type(msg).__name__}")
+    kind = msg.get("type")
+    if not isinstance(kind, str):
+        raise BadMessage("a message needs a string field 'type'")
+    if kind in ("release", "reset", "ping", "ack"):
+        return dict(type=kind)
+    if kind in _PARSERS:
+        return _PARSERS[kind](msg)
+    raise BadMessage(f"unknown message type {kind[:40]!r}; known: " + ", ".join(MESSAGE_TYPES))

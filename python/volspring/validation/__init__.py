@@ -1,0 +1,9 @@
+"""Research code: the paper's evaluation and the checks behind the reports
+in docs/ (not part of the library's face; nothing in the library imports it).
+
+- :mod:`.validate`: the experiments of ``volspring validate`` and the report;
+- :mod:`.figures`: drawing only (matplotlib), from results it is given;
+- :mod:`.fem`: the linear-elastic FEM reference (scikit-fem);
+- :mod:`.stability`: the stable time-step table (docs/stability.md);
+- :mod:`.experiments`: the paper's modulus extraction (Table 1).
+"""
