@@ -320,3 +320,259 @@ def test_fixed_region_choices():
     for args in (("fraction", 1.5), ("plane", 2.0), ("plane", -1.0), ("wedge", 0.1)):
         with pytest.raises(server.BadMessage):
             server.fixed_region(v, *args)
+
+
+# --------------------------------------------------------------------------- hardening (issue 9, items 1-5)
+
+def raw_ws(s, headers=None, rcvbuf=None):
+    """Open a WebSocket handshake by hand (any Host and Origin); returns
+    (HTTP status, the open socket)."""
+    import base64
+    import os
+    import socket
+
+    sock = socket.socket()
+    if rcvbuf:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    sock.settimeout(10)
+    sock.connect((s.host, s.port))
+    h = {"Host": f"{s.host}:{s.port}", "Upgrade": "websocket", "Connection": "Upgrade",
+         "Sec-WebSocket-Key": base64.b64encode(os.urandom(16)).decode(), "Sec-WebSocket-Version": "13"}
+    h.update(headers or {})
+    sock.sendall((f"GET /ws HTTP/1.1\r\n" + "".join(f"{k}: {v}\r\n" for k, v in h.items()) + "\r\n").encode())
+    head = b""
+    while b"\r\n\r\n" not in head:
+        chunk = sock.recv(1)
+        if not chunk:
+            break
+        head += chunk
+    return int(head.split(b" ", 2)[1]), sock
+
+
+def test_websocket_accepts_only_its_own_origin_and_allowed_ones():
+    app = create_app("cube", backend=BACKEND, allow_origins=["http://localhost:3000"])
+    with ServerThread(app) as s:
+        own = f"http://{s.host}:{s.port}"
+        for origin, status in (("http://evil.example", 403), (f"http://{s.host}:{s.port + 1}", 403),
+                               ("null", 403), (own, 101), ("http://localhost:3000", 101)):
+            code, sock = raw_ws(s, {"Origin": origin})
+            sock.close()
+            assert code == status, (origin, code)
+        # a foreign page cannot change the material: its socket never opens
+        with pytest.raises(Exception) as exc:
+            websockets_sync.connect(s.url.replace("http", "ws") + "ws", origin="http://evil.example",
+                                    open_timeout=10)
+        assert "403" in str(exc.value)
+        # clients that are not browsers send no Origin and are served
+        with Conn(s) as c:
+            assert c.text("topology")["n"] > 0
+    with pytest.raises(ValueError, match="not an origin"):
+        create_app("cube", backend=BACKEND, allow_origins=["localhost:3000/path"])
+
+
+def test_foreign_upload_is_refused_before_the_body_is_read(tmp_path):
+    import asyncio
+
+    app = create_app("cube", backend=BACKEND)
+    reads = []
+
+    async def receive():
+        reads.append(1)
+        return {"type": "http.request", "body": b"solid x\nendsolid x\n", "more_body": False}
+
+    async def call(origin):
+        sent = []
+
+        async def send(m):
+            sent.append(m)
+        scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
+                 "scheme": "http", "path": "/upload", "raw_path": b"/upload", "root_path": "",
+                 "query_string": b"filename=ball.stl", "server": ("127.0.0.1", 8000),
+                 "client": ("127.0.0.1", 50000),
+                 "headers": [(b"host", b"127.0.0.1:8000"), (b"origin", origin.encode()),
+                             (b"content-type", b"text/plain")]}
+        await app(scope, receive, send)
+        return sent[0]["status"], json.loads(b"".join(m.get("body", b"") for m in sent[1:]))
+
+    status, body = asyncio.run(call("http://evil.example"))
+    assert status == 403 and not reads, (status, reads)
+    assert "http://evil.example" in body["error"] and "--allow-origin" in body["error"]
+    # over the network: refused, and the model stays
+    path = tmp_path / "ball.stl"
+    vs.save(vs.shapes.icosphere(subdivisions=2, radius=0.03), path)
+    data = path.read_bytes()
+    with ServerThread(create_app("cube", backend=BACKEND)) as s:
+        r = httpx.post(s.url + "upload", params={"filename": "ball.stl"}, content=data, timeout=30,
+                       headers={"Origin": "http://evil.example", "Content-Type": "text/plain"})
+        assert r.status_code == 403 and not r.json()["ok"]
+        assert httpx.get(s.url + "health", timeout=10).json()["label"] == "cube"
+        # the page's own origin may upload
+        r = httpx.post(s.url + "upload", params={"filename": "ball.stl"}, content=data, timeout=60,
+                       headers={"Origin": f"http://{s.host}:{s.port}"})
+        assert r.status_code == 200 and r.json()["n"] == 162, r.text
+
+
+def test_only_local_host_names_are_served(srv):
+    port = srv.port
+    for host, status in (("evil.example", 400), (f"evil.example:{port}", 400), ("127.0.0.2", 400),
+                         (f"127.0.0.1:{port}", 200), (f"localhost:{port}", 200), (f"[::1]:{port}", 200),
+                         ("localhost", 200)):
+        r = httpx.get(srv.url + "health", headers={"Host": host}, timeout=10)
+        assert r.status_code == status, (host, r.status_code)
+        if status == 400:
+            assert "host name" in r.json()["error"] and "127.0.0.1" in r.json()["error"]
+    code, sock = raw_ws(srv, {"Host": f"evil.example:{port}"})
+    sock.close()
+    assert code == 403
+    # the --host the server was started on is served too
+    app = create_app("cube", backend=BACKEND, host="my-box.lan")
+    with ServerThread(app) as s:
+        assert httpx.get(s.url + "health", headers={"Host": f"my-box.lan:{s.port}"}, timeout=10).status_code == 200
+        assert httpx.get(s.url + "health", headers={"Host": "other.lan"}, timeout=10).status_code == 400
+
+
+def test_a_client_queue_stays_bounded_and_a_stuck_client_is_dropped():
+    import asyncio
+
+    class StuckSocket:  # a page that never reads: every send blocks
+        async def send_text(self, t):
+            await asyncio.Event().wait()
+
+        async def send_bytes(self, b):
+            await asyncio.Event().wait()
+
+    async def scenario():
+        c = server.app._Client(StuckSocket())
+        c.send_timeout = 0.5
+        sender = asyncio.create_task(c.sender())
+        big = {"type": "topology", "rest": [0.123456] * 100_000}  # ~1 MB of JSON
+        for _ in range(50):  # fifty model resets
+            c.send_text(big)
+            c.send_text({"type": "state", "E": 1.0})
+            await asyncio.sleep(0)
+        queued = sum(len(m if isinstance(m, str) else m[1]) for m in c.text)
+        await asyncio.sleep(1.5)
+        sender.cancel()
+        return queued, c.alive
+
+    queued, alive = asyncio.run(scenario())
+    assert queued < 3 * 2**20, f"{queued / 2**20:.0f} MiB queued for one client"
+    assert not alive, "a client that takes no message for the send timeout must be dropped"
+
+
+def test_an_idle_socket_is_dropped_and_the_others_go_on():
+    app = create_app("cube", backend=BACKEND, stream_hz=200.0, send_timeout=1.0)
+    demo = app.state.demo
+    with ServerThread(app) as s:
+        code, idle = raw_ws(s, rcvbuf=4096)  # handshake done, then never reads
+        assert code == 101
+        try:
+            with Conn(s) as c:
+                c.text("topology")
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline:
+                    c.send({"type": "reset"})
+                    c.text("topology")
+                    assert all(cl.queued <= server.MAX_QUEUED_BYTES for cl in list(demo.clients))
+                    if httpx.get(s.url + "health", timeout=10).json()["clients"] == 1:
+                        break
+                else:
+                    raise AssertionError("the client that never reads was not dropped")
+                assert c.frame()["n"] > 0
+        finally:
+            idle.close()
+
+
+def _slow_backend(delay):
+    """volspring with a Model constructor that takes ``delay`` s more once armed."""
+    import threading
+    import types
+
+    armed = threading.Event()
+
+    def Model(*a, **k):
+        if armed.is_set():
+            time.sleep(delay)
+        return vs.Model(*a, **k)
+    b = types.SimpleNamespace(**{k: getattr(vs, k) for k in dir(vs) if not k.startswith("__")})
+    b.Model = Model
+    return b, armed
+
+
+def test_model_changes_are_built_while_the_others_keep_streaming(tmp_path):
+    backend, armed = _slow_backend(2.0)
+    good = tmp_path / "ball.stl"
+    vs.save(vs.shapes.icosphere(subdivisions=2, radius=0.03), good)
+    with ServerThread(create_app("cube", backend=backend)) as s:
+        with Conn(s) as a, Conn(s) as b:
+            topo = a.text("topology")
+            b.text("topology")
+            armed.set()
+            for change in ("material", "upload"):
+                if change == "material":
+                    a.send({"type": "material", "E": 5000.0})
+                    pending = None
+                else:
+                    import threading
+                    pending = threading.Thread(target=lambda: httpx.post(
+                        s.url + "upload", params={"filename": "ball.stl"}, content=good.read_bytes(), timeout=60))
+                    pending.start()
+                time.sleep(0.3)
+                # while the new model is built, b still gets fresh frames of the old one
+                t0, k0 = time.monotonic(), b.frame()["counter"]
+                f = b.settle(1.0)
+                assert f["counter"] - k0 > 20, f"{f['counter'] - k0} frames in {time.monotonic() - t0:.1f} s"
+                assert f["n"] == topo["n"]
+                new = b.text("topology", timeout=30)
+                assert new["generation"] > topo["generation"]
+                topo = new
+                if pending is not None:
+                    pending.join(60)
+            assert topo["n"] == 162 and topo["label"] == "ball.stl"
+
+
+def test_uploads_over_the_node_cap_are_refused_with_the_limit(tmp_path):
+    ball = tmp_path / "ball.stl"
+    vs.save(vs.shapes.icosphere(subdivisions=3, radius=0.03), ball)  # 642 nodes
+    with ServerThread(create_app("cube", backend=BACKEND, max_upload_nodes=500)) as s:
+        r = httpx.post(s.url + "upload", params={"filename": "ball.stl"}, content=ball.read_bytes(), timeout=60)
+        assert r.status_code == 413, r.text
+        msg = r.json()["error"]
+        assert "642" in msg and "500" in msg and "decimate" in msg, msg
+        assert httpx.get(s.url + "health", timeout=10).json()["label"] == "cube"
+    # 200k triangles at the default cap: refused from the header, at once
+    assert server.MAX_UPLOAD_NODES == 10_000
+    tris = 200_000
+    huge = b"\0" * 80 + tris.to_bytes(4, "little") + b"\0" * (50 * tris)
+    with ServerThread(create_app("cube", backend=BACKEND)) as s:
+        t0 = time.monotonic()
+        r = httpx.post(s.url + "upload", params={"filename": "huge.stl"}, content=huge, timeout=60)
+        assert r.status_code == 413 and "100,002" in r.json()["error"], r.text
+        assert time.monotonic() - t0 < 2.0
+        with Conn(s) as c:
+            assert c.text("topology")["label"] == "cube"
+
+
+def test_node_estimates_from_file_headers():
+    est = server.app._estimate_nodes
+    assert est(b"\0" * 80 + (10).to_bytes(4, "little") + b"\0" * 500, ".stl") == 7
+    assert est(b"solid a\n" + b"facet normal 0 0 1\n" * 8, ".stl") == 6
+    assert est(b"v 0 0 0\nv 1 0 0\nvn 0 0 1\nv 0 1 0\nf 1 2 3\n", ".obj") == 3
+    assert est(b"ply\nformat ascii 1.0\nelement vertex 12\nend_header\n", ".ply") == 12
+    assert est(b"OFF\n# c\n8 12 0\n", ".off") == 8
+    assert est(b"garbage", ".ply") is None
+
+
+def test_a_bad_message_changes_nothing(srv):
+    with Conn(srv) as c:
+        c.text("topology")
+        before = c.text("state")
+        for raw in ('{"type": "material", "E": 5000, "nu": 0.7}', '{"type": "material", "E": 5000, "mass": "x"}',
+                    '{"type": "scheme", "scheme": "a"}', '{"type": "radius", "r": 9}', '{"type": "gravity", "on": 0}'):
+            c.send(raw)
+            assert c.text("error")["message"]
+        c.send({"type": "ping"})
+        c.text("pong")
+        after = c.text("state")
+        keys = ("generation", "E", "nu", "mass", "scheme", "gravity", "weights", "radius", "label")
+        assert {k: after[k] for k in keys} == {k: before[k] for k in keys}

@@ -163,7 +163,8 @@ def cmd_bench(args):
 
 def cmd_demo(args):
     from .server import serve
-    return serve(model=args.model, host=args.host, port=args.port, open_browser=not args.no_browser) or 0
+    return serve(model=args.model, host=args.host, port=args.port, open_browser=not args.no_browser,
+                 allow_origins=args.allow_origin) or 0
 
 
 def cmd_validate(args):
@@ -217,6 +218,9 @@ def main(argv=None) -> int:
     q.add_argument("--host", default="127.0.0.1")
     q.add_argument("--port", type=int, default=8000)
     q.add_argument("--no-browser", action="store_true")
+    q.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also accept pages from this origin (e.g. http://localhost:3000); repeatable. "
+                        "By default only the server's own pages may connect")
     q.set_defaults(func=cmd_demo)
     q = sub.add_parser("validate", help="reproduce the paper's section 4 and compare with FEM; writes a report")
     q.add_argument("--out", default="validation", help="output directory")

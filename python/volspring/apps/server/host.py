@@ -13,7 +13,7 @@ import numpy as np
 
 from .protocol import BadMessage, pack_frame
 
-__all__ = ["DEFAULTS", "MODELS", "SimulationHost", "builtin_model", "fixed_region"]
+__all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fixed_region"]
 
 #: Built-in model names (anything else is read as a mesh file path).
 MODELS = ("breast", "cube", "sphere")
@@ -67,11 +67,26 @@ def builtin_model(vs, name: str):
     return mesh, fixed_region(mesh.vertices, "fraction", 0.1), p.name
 
 
+class Built:
+    """A model and its started loop, built off the event loop by
+    :meth:`SimulationHost.build`, not yet serving."""
+
+    def __init__(self, mesh, fixed, label, params, changes, model, rt):
+        self.mesh, self.fixed, self.label = mesh, fixed, label
+        self.params, self.changes = params, changes  # all parameters used; the changed ones
+        self.model, self.rt = model, rt
+
+
 class SimulationHost:
     """The one simulation the server runs: mesh, parameters, Realtime loop.
 
     ``backend`` is the module with ``Model``, ``Material``, ``Realtime``,
     ``shapes`` and ``load`` (``volspring`` itself by default).
+
+    A model change is two steps so that the running loop keeps serving
+    while the new model is built: :meth:`build` (slow; any thread; changes
+    nothing and raises on failure) and :meth:`install` (fast; swaps the new
+    model in and returns the old loop for the caller to stop).
     """
 
     def __init__(self, backend, mesh, fixed, label="model", **params):
@@ -82,59 +97,55 @@ class SimulationHost:
         self.rt = None
         self.model = None
         self.generation = 0
-        self._install(mesh, np.asarray(fixed, bool), label)
+        self.install(self.build(mesh, np.asarray(fixed, bool), label))
 
     # -- building
-    def _build(self, mesh, fixed):
-        vs, p = self.vs, self.params
+    def build(self, mesh=None, fixed=None, label=None, **changes) -> Built:
+        """A new model and loop from the current one with ``changes`` to the
+        parameters and/or a new mesh; the current model keeps running."""
+        with self.lock:
+            p = dict(self.params)
+            p.update(changes)
+            if mesh is None:
+                mesh, fixed, label = self.mesh, self.fixed, self.label
+        vs = self.vs
         material = vs.Material(E=float(p["E"]), nu=float(p["nu"]), mass=float(p["mass"]), skin=0.0)
         gravity = (0.0, 0.0, -9.81) if p["gravity"] else (0.0, 0.0, 0.0)
         model = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=gravity)
         rt = vs.Realtime(model, rate_hz=float(p["rate_hz"]), radius=float(p["radius"]),
                          weights=p["weights"])
-        return model, rt
+        return Built(mesh, np.asarray(fixed, bool), label, p, dict(changes), model, rt)
 
-    def _install(self, mesh, fixed, label):
-        model, rt = self._build(mesh, fixed)
+    def install(self, built: Built):
+        """Serve ``built`` from now on; returns the previous loop (or None),
+        still running: stop it outside any lock the event loop needs."""
         with self.lock:
             old = self.rt
-            self.mesh, self.fixed, self.label = mesh, fixed, label
-            self.model, self.rt = model, rt
-            self.rest = np.asarray(model.rest_positions, np.float32)
-            self.triangles = np.asarray(model.triangles, np.int64)
+            self.params.update(built.changes)
+            # live settings changed while the model was being built carry over
+            if self.params["weights"] != built.params["weights"]:
+                built.rt.set_weights_mode(self.params["weights"])
+            if self.params["radius"] != built.params["radius"]:
+                built.rt.set_radius(self.params["radius"])
+            self.mesh, self.fixed, self.label = built.mesh, built.fixed, built.label
+            self.model, self.rt = built.model, built.rt
+            self.rest = np.asarray(built.model.rest_positions, np.float32)
+            self.triangles = np.asarray(built.model.triangles, np.int64)
             self.generation += 1
+        return old
+
+    def rebuild(self, **changes):
+        """Rebuild the model with changed parameters (blocking); on failure
+        the old model and parameters stay and the error is re-raised."""
+        old = self.install(self.build(**changes))
         if old is not None:
             old.stop()
 
-    def rebuild(self, **changes):
-        """Rebuild the model with changed parameters; on failure keep the old
-        model and parameters and re-raise."""
-        with self.lock:
-            saved = dict(self.params)
-            self.params.update(changes)
-            try:
-                # stop the old loop first: two 1 kHz loops on a small machine would slow both
-                if self.rt is not None:
-                    self.rt.stop()
-                    self.rt = None
-                self._install(self.mesh, self.fixed, self.label)
-            except Exception:
-                self.params = saved
-                if self.rt is None:
-                    self._install(self.mesh, self.fixed, self.label)
-                raise
-
     def replace_mesh(self, mesh, fixed, label):
-        with self.lock:
-            old = (self.mesh, self.fixed, self.label)
-            if self.rt is not None:
-                self.rt.stop()
-                self.rt = None
-            try:
-                self._install(mesh, fixed, label)
-            except Exception:
-                self._install(*old)
-                raise
+        """Serve a new mesh (blocking); on failure the old model stays."""
+        old = self.install(self.build(mesh, fixed, label))
+        if old is not None:
+            old.stop()
 
     def stop(self):
         with self.lock:
