@@ -1,6 +1,6 @@
 # make demo : set up, then palpate the breast model in the browser
 # make test : set up, then run every test (Rust and Python)
-.PHONY: setup test test-rust test-python demo bench validate clean
+.PHONY: setup test test-rust test-python demo bench validate screenshots clean
 
 setup:
 	bash scripts/setup.sh
@@ -22,6 +22,10 @@ bench: setup
 
 validate: setup
 	.venv/bin/volspring validate --out docs/validation
+
+# refresh the committed docs/screenshot.png (tests write theirs under out/test-artifacts/)
+screenshots: setup
+	VOLSPRING_SCREENSHOT_DIR=docs .venv/bin/python -m pytest -q tests/test_browser.py
 
 clean:
 	rm -rf target .venv web/node_modules

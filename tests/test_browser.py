@@ -26,7 +26,11 @@ if not (WEB_DIR / "node_modules" / "three" / "build" / "three.module.js").is_fil
 BACKEND = None  # the real engine
 
 ROOT = Path(__file__).resolve().parents[1]
-SCREENSHOT = ROOT / "docs" / "screenshot.png"
+DOCS_PICTURE = ROOT / "docs" / "screenshot.png"
+# Tests write under the build folder; `make screenshots` points this at docs/
+# to refresh the committed picture on purpose.
+SCREENSHOT = Path(os.environ.get("VOLSPRING_SCREENSHOT_DIR") or ROOT / "out" / "test-artifacts") / "screenshot.png"
+_DOCS_BEFORE = DOCS_PICTURE.read_bytes() if DOCS_PICTURE.is_file() else None
 ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run",
         "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
@@ -100,7 +104,7 @@ def test_page_loads_without_console_errors(page):
 
 
 def test_canvas_is_not_blank(page):
-    SCREENSHOT.parent.mkdir(exist_ok=True)
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT))  # the viewer at rest; the press test replaces it
     png = page.locator("canvas").screenshot()
     img = Image.open(io.BytesIO(png)).convert("RGB")
@@ -196,3 +200,13 @@ def test_malformed_messages_do_not_stop_the_server(page, srv):
     # the errors are shown to the user, not thrown
     assert page.inner_text("#msg") != ""
     assert page.console_errors == []
+
+
+def test_the_docs_picture_changes_only_on_request():
+    """Runs last: the tests leave the committed docs/screenshot.png alone
+    unless asked to refresh it (`make screenshots`)."""
+    assert SCREENSHOT.is_file(), SCREENSHOT
+    if not os.environ.get("VOLSPRING_SCREENSHOT_DIR"):
+        assert SCREENSHOT.resolve() != DOCS_PICTURE.resolve()
+        now = DOCS_PICTURE.read_bytes() if DOCS_PICTURE.is_file() else None
+        assert now == _DOCS_BEFORE, "a test rewrote docs/screenshot.png"
