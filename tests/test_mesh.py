@@ -425,3 +425,27 @@ def test_refine_faces_two_split_edges():
     mask[[a, b]] = True
     r2 = refine_faces(m, mask)
     np.testing.assert_array_equal(r2.faces, r.faces)
+
+
+def _latin1_obj(tmp_path):
+    """A valid OBJ whose comment is not UTF-8 (meshio refuses it; the trimesh
+    fallback guesses the encoding with charset_normalizer)."""
+    p = tmp_path / "latin1.obj"
+    save(shapes.cube(n=2), tmp_path / "plain.obj")
+    p.write_bytes(b"# caf\xe9 \xff\n" + (tmp_path / "plain.obj").read_bytes())
+    return p
+
+
+def test_a_non_utf8_obj_loads_through_the_fallback_reader(tmp_path):
+    m = load(_latin1_obj(tmp_path))
+    assert m.n_vertices == 26
+
+
+def test_a_missing_reader_dependency_is_named_with_the_fix(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "charset_normalizer", None)
+    with pytest.raises(MeshError) as exc:
+        load(_latin1_obj(tmp_path))
+    msg = str(exc.value)
+    assert "'charset_normalizer'" in msg and "pip install charset-normalizer" in msg, msg

@@ -761,7 +761,13 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
                 raise ValueError("no triangles, quads or polygons in the file")
             break
         except (Exception, SystemExit) as exc:  # try the next reader
-            why = "could not parse it" if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, SystemExit):
+                why = "could not parse it"
+            elif isinstance(exc, ImportError) and exc.name:
+                why = (f"it needs the Python package {exc.name!r}, which is missing or broken: "
+                       f"pip install {exc.name.split('.')[0].replace('_', '-')}")
+            else:
+                why = f"{type(exc).__name__}: {exc}"
             errors.append(f"{reader.__name__[6:]}: {why}")
             v = f = None
     if v is None:
