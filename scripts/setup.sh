@@ -16,6 +16,8 @@ fi
 if [ "${VOLSPRING_SKIP_WEB:-0}" != "1" ]; then
   if [ -f web/package.json ]; then
     (cd web && npm install --no-audit --no-fund --silent)
+    # the copy of the viewer that wheels carry (git-ignored, generated)
+    .venv/bin/python scripts/bundle_viewer.py >/dev/null
   fi
 fi
 if [ "${VOLSPRING_SKIP_BROWSER:-0}" != "1" ] && ! command -v chromium >/dev/null 2>&1; then

@@ -576,3 +576,25 @@ def test_a_bad_message_changes_nothing(srv):
         after = c.text("state")
         keys = ("generation", "E", "nu", "mass", "scheme", "gravity", "weights", "radius", "label")
         assert {k: after[k] for k in keys} == {k: before[k] for k in keys}
+
+
+def test_the_bundled_viewer_serves_every_module_the_page_imports():
+    """The copy of the viewer that wheels carry (scripts/bundle_viewer.py):
+    the page and every file it loads come from it, with no npm folder."""
+    bundled = server.app.BUNDLED_VIEWER
+    if not (bundled / "index.html").is_file():
+        pytest.skip("no bundled viewer: run python scripts/bundle_viewer.py (make wheel does)")
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location(
+        "bundle_viewer", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "bundle_viewer.py")
+    bv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bv)
+    if bv.main(["--check"]) != 0:
+        pytest.skip("the bundled viewer is older than web/ (make wheel bundles it afresh)")
+    with ServerThread(create_app("cube", backend=BACKEND, web_dir=bundled)) as s:
+        for rel in bv.needed_files():
+            r = httpx.get(s.url + ("" if rel == "index.html" else rel), timeout=10)
+            assert r.status_code == 200 and r.content == (bundled / rel).read_bytes(), rel
+

@@ -1,5 +1,5 @@
 // volspring viewer: renders the streamed tissue, sends the probe and the controls.
-// Binary frame layout: see python/volspring/server.py (64-byte header, then float32 positions).
+// Binary frame layout: see python/volspring/apps/server/protocol.py (64-byte header, then float32 positions).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 

@@ -4,7 +4,8 @@
 engine's own thread) on a model (:class:`.host.SimulationHost`) and a
 Starlette app under uvicorn that
 
-- serves the viewer (``web/``) and three.js from ``web/node_modules/three``;
+- serves the viewer (``web/`` in a checkout, else the copy bundled in the
+  package, :func:`viewer_dir`) with the three.js modules it imports;
 - streams the positions over the WebSocket ``/ws`` as binary frames at
   display rate, with JSON text messages for the topology (on connect and
   after any model change), the state and errors (the wire format is in
@@ -36,7 +37,7 @@ import numpy as np
 from .host import DEFAULTS, SimulationHost, builtin_model, fixed_region
 from .protocol import MAX_MESSAGE_BYTES, BadMessage, parse_message
 
-__all__ = ["create_app", "serve", "free_port", "ServerThread", "WEB_DIR", "MAX_UPLOAD_BYTES",
+__all__ = ["create_app", "serve", "free_port", "ServerThread", "WEB_DIR", "viewer_dir", "MAX_UPLOAD_BYTES",
            "MAX_UPLOAD_NODES", "LOCAL_HOSTS", "MAX_QUEUED_BYTES", "SEND_TIMEOUT", "STREAM_HZ",
            "FRAME_WINDOW"]
 
@@ -58,8 +59,26 @@ SEND_TIMEOUT = 10.0
 FRAME_WINDOW = 2
 #: Stream rate (frames per second).
 STREAM_HZ = 60.0
-#: The viewer's files in a source checkout.
-WEB_DIR = Path(__file__).resolve().parents[4] / "web"
+#: three.js, where the viewer's import map finds it.
+THREE_MODULE = Path("node_modules/three/build/three.module.js")
+#: The viewer's sources in a checkout (three.js from npm).
+SOURCE_VIEWER = Path(__file__).resolve().parents[4] / "web"
+#: The viewer bundled into the package for wheels (scripts/bundle_viewer.py).
+BUNDLED_VIEWER = Path(__file__).resolve().parents[1] / "viewer"
+
+
+def viewer_dir() -> Optional[Path]:
+    """The folder the viewer is served from: the checkout's web/ when
+    three.js is installed there (edits show at once), else the copy
+    bundled in the package; None when neither is complete."""
+    for d in (SOURCE_VIEWER, BUNDLED_VIEWER):
+        if (d / "index.html").is_file() and (d / THREE_MODULE).is_file():
+            return d
+    return None
+
+
+#: The viewer's files (see :func:`viewer_dir`).
+WEB_DIR = viewer_dir() or SOURCE_VIEWER
 #: File types /upload accepts.
 UPLOAD_TYPES = (".stl", ".obj", ".ply", ".off")
 
@@ -605,8 +624,9 @@ def serve(model: str = "breast", host: str = "127.0.0.1", port: int = 8000,
     ``"sphere"`` or a mesh file path; ``allow_origins`` as in :func:`create_app`."""
     import uvicorn
 
-    if not (WEB_DIR / "node_modules" / "three" / "build" / "three.module.js").is_file():
-        raise SystemExit(f"three.js is missing: run `npm install` in {WEB_DIR} (or `make setup`)")
+    if viewer_dir() is None:
+        raise SystemExit("the viewer's three.js is missing: in a source checkout run `make setup` "
+                         "(npm install in web/); an installed wheel bundles it, so reinstall volspring")
     app = create_app(model, host=host, allow_origins=allow_origins, **params)
     url = f"http://{'[' + host + ']' if ':' in host else host}:{port}/"
     print(f"volspring demo on {url} (model: {model}); Ctrl+C to stop", flush=True)
