@@ -47,6 +47,13 @@ pub fn internal_forces(
         f[i] += fij;
         f[j] -= fij;
     }
+    // §13 the solid's general stiffness blocks, with their Rayleigh damping.
+    for (p, k) in model.pairs.iter().zip(&model.pair_stiffness) {
+        let [i, j] = *p;
+        let (ui, uj) = (x[i] - rest[i] + beta * v[i], x[j] - rest[j] + beta * v[j]);
+        f[i] -= k * uj;
+        f[j] -= k.transpose() * ui;
+    }
     // §6 bulk force against volume change.
     if model.bulk_modulus <= 0.0 {
         return crate::geometry::enclosed_volume(x, &model.mesh.triangles);
@@ -86,6 +93,10 @@ pub fn elastic_energy(model: &Model, x: &[Vec3]) -> f64 {
         e += 0.5 * model.edge_skin_stiffness[k] * (l - model.edge_rest_length[k]).powi(2);
         let du = (x[j] - rest[j]) - (x[i] - rest[i]);
         e += 0.5 * du.dot(&(model.edge_shear_layer[k] * du));
+    }
+    for (p, k) in model.pairs.iter().zip(&model.pair_stiffness) {
+        let [i, j] = *p;
+        e += (x[i] - rest[i]).dot(&(k * (x[j] - rest[j])));
     }
     if model.bulk_modulus > 0.0 {
         let dv = crate::geometry::enclosed_volume(x, &model.mesh.triangles) - model.rest_volume;
@@ -132,6 +143,10 @@ pub fn stiffness_blocks(
         add(i, j, &(-kb));
         add(j, i, &(-kb));
     }
+    for (p, k) in model.pairs.iter().zip(&model.pair_stiffness) {
+        add(p[0], p[1], k);
+        add(p[1], p[0], &k.transpose());
+    }
     if model.bulk_modulus > 0.0 && !projected {
         // -∂F_i/∂x_j ⊃ min(w_i, 1) p ∂g_i/∂x_j, with g_i = 1/6 Σ x_b × x_c.
         let volume = crate::geometry::enclosed_volume(x, &model.mesh.triangles);
@@ -156,6 +171,10 @@ pub fn damping_blocks(model: &Model, x: &[Vec3], mut add: impl FnMut(usize, usiz
     }
     if beta == 0.0 {
         return;
+    }
+    for (p, k) in model.pairs.iter().zip(&model.pair_stiffness) {
+        add(p[0], p[1], &(beta * k));
+        add(p[1], p[0], &(beta * k.transpose()));
     }
     for (e, edge) in model.edges.iter().enumerate() {
         let [i, j] = edge.nodes;

@@ -8,6 +8,7 @@
 //! the haptic probe) and `realtime` (the fixed-rate loop). Every formula
 //! cites the section of docs/model.md it implements.
 
+pub mod contact;
 pub mod error;
 pub mod forces;
 pub mod geometry;
@@ -17,11 +18,13 @@ pub mod material;
 pub mod model;
 pub mod realtime;
 pub mod shapes;
+pub mod solid;
 pub mod solver;
 pub mod state;
 
 pub use error::{Error, Result};
 pub use geometry::{SurfaceMesh, Vec3};
+pub use contact::SphereTool;
 pub use material::Material;
 pub use model::{ColumnLength, Discretisation, Model, ModelOptions, NormalModulus, Scheme};
 pub use solver::{solve_static, step_implicit, step_symplectic, ImplicitSettings, LinearSolver, MatrixUpdate};

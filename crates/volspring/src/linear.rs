@@ -194,15 +194,15 @@ impl Cholesky {
             .or(symbolic.factorize_numeric_llt_scratch::<f32>(Par::Seq, Default::default()));
         let factor_mem = MemBuffer::new(req);
         let solve_req =
-            symbolic.solve_in_place_scratch::<f64>(2, Par::Seq).or(symbolic.solve_in_place_scratch::<f32>(2, Par::Seq));
+            symbolic.solve_in_place_scratch::<f64>(3, Par::Seq).or(symbolic.solve_in_place_scratch::<f32>(3, Par::Seq));
         let solve_mem = MemBuffer::new(solve_req);
         Ok(Cholesky {
             symbolic,
             l_values: vec![0.0; len],
             l_values32: vec![0.0; len],
             values32: vec![0.0; matrix.nnz()],
-            rhs32: vec![0.0; 2 * matrix.n_dof()],
-            rhs64: vec![0.0; 2 * matrix.n_dof()],
+            rhs32: vec![0.0; 3 * matrix.n_dof()],
+            rhs64: vec![0.0; 3 * matrix.n_dof()],
             factor_mem,
             solve_mem,
             factored: false,
@@ -246,6 +246,16 @@ impl Cholesky {
         self.solve_buffer(n, 2);
         a.copy_from_slice(&self.rhs64[..n]);
         b.copy_from_slice(&self.rhs64[n..2 * n]);
+    }
+
+    /// Solves A X = B in place for the three columns of `b` (column-major,
+    /// 3 × n): one pass over the factor for a contact node's three unit
+    /// loads (§14).
+    pub fn solve3(&mut self, b: &mut [f64]) {
+        let n = b.len() / 3;
+        self.rhs64[..3 * n].copy_from_slice(b);
+        self.solve_buffer(n, 3);
+        b.copy_from_slice(&self.rhs64[..3 * n]);
     }
 
     /// Solves for the first `k` columns (of length `n`) of `rhs64`, in the

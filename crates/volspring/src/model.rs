@@ -32,6 +32,9 @@ pub enum Scheme {
     /// A volume mass-spring system on a tetrahedral mesh (§12), the paper's
     /// comparison; built by `Model::volume_mass_spring`.
     Vmss,
+    /// Linear elasticity on a tetrahedral mesh of the surface (§13), the
+    /// default: built by `Model::solid`.
+    Solid,
 }
 
 /// How each node's share of the volume is cut out (docs/model.md §2).
@@ -142,6 +145,13 @@ pub struct Model {
     pub bulk_modulus: f64,
     /// Fixed flag per degree of freedom (3n,).
     pub fixed_dof: Vec<bool>,
+    /// Nodes `0..n_surface` lie on the surface (all of them in Schemes A/B).
+    pub n_surface: usize,
+    /// Coupled node pairs `[i, j]`, `i < j`, of the general stiffness blocks
+    /// (§13; empty in Schemes A/B).
+    pub pairs: Vec<[usize; 2]>,
+    /// Off-diagonal stiffness `K_ij` of each pair, N/m (`K_ji = K_ijᵀ`).
+    pub pair_stiffness: Vec<Mat3>,
 }
 
 impl Model {
@@ -242,9 +252,11 @@ impl Model {
             k_shear[i] = g_mod * a / d_main;
             k_bulk[i] = b_mod * a / d_main;
             volume_spring[i] = match options.scheme {
-                Scheme::Vmss => {
+                Scheme::Vmss | Scheme::Solid => {
                     return Err(Error::Input(
-                        "scheme Vmss needs a tetrahedral mesh: use Model::volume_mass_spring".into(),
+                        "schemes Vmss and Solid need a tetrahedral mesh: use Model::volume_mass_spring \
+                         or Model::solid"
+                            .into(),
                     ))
                 }
                 Scheme::A => Mat3::identity() * k_normal[i],
@@ -329,6 +341,9 @@ impl Model {
             centroid,
             bulk_modulus,
             fixed_dof,
+            n_surface: n,
+            pairs: Vec::new(),
+            pair_stiffness: Vec::new(),
         })
     }
 
@@ -388,6 +403,7 @@ impl Model {
             .map(|(k, l)| material.youngs_modulus * edge_vol[k] / (l * l))
             .collect();
         let node_mass: Vec<f64> = node_volume.iter().map(|v| material.mass * v / total).collect();
+        let n_surface = surface.iter().flatten().map(|&i| i + 1).max().unwrap_or(n);
         let mesh = SurfaceMesh { vertices: points, triangles: surface };
         let rest_volume = crate::geometry::enclosed_volume(&mesh.vertices, &mesh.triangles);
         let zeros = vec![0.0; n];
@@ -412,10 +428,102 @@ impl Model {
             centroid: mesh.volume_centroid(),
             bulk_modulus: 0.0,
             fixed_dof,
+            n_surface,
+            pairs: Vec::new(),
+            pair_stiffness: Vec::new(),
             mesh,
             material,
             options,
         })
+    }
+
+    /// The default model (§13): small-strain linear elasticity on the
+    /// tetrahedra `tets` over `points` (m), whose first `surface_nodes`
+    /// points are the vertices of the closed, outward `surface` triangles.
+    /// Masses `m_a = M V_a / V` (§13.3), Rayleigh damping `α M + β K`, skin
+    /// springs (§4.1) on the surface edges when the material has a skin.
+    pub fn solid(
+        points: Vec<Vec3>,
+        tets: Vec<[usize; 4]>,
+        surface: Vec<[usize; 3]>,
+        surface_nodes: usize,
+        material: Material,
+        mut options: ModelOptions,
+    ) -> Result<Self> {
+        material.validate()?;
+        let n = points.len();
+        if let Some(i) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(Error::Mesh(format!("point {i} is not finite")));
+        }
+        if surface_nodes == 0 || surface_nodes > n {
+            return Err(Error::Input(format!("surface_nodes = {surface_nodes} must be in 1..={n}")));
+        }
+        if let Some(t) = surface.iter().position(|t| t.iter().any(|&i| i >= surface_nodes)) {
+            return Err(Error::Mesh(format!(
+                "surface triangle {t} refers to a node >= {surface_nodes}: the surface nodes must come first"
+            )));
+        }
+        let fixed_dof = fixed_dofs(&options.fixed, n)?;
+        options.scheme = Scheme::Solid;
+        let solid = crate::solid::assemble(&points, &tets, &material)?;
+        let node_mass: Vec<f64> = solid.node_volume.iter().map(|v| material.mass * v / solid.volume).collect();
+        // Surface quantities (areas, normals) from the surface alone.
+        let skin_mesh = SurfaceMesh { vertices: points[..surface_nodes].to_vec(), triangles: surface.clone() };
+        let mut node_area = skin_mesh.node_areas();
+        let mut node_normal = skin_mesh.node_normals();
+        let mut node_normal_tensor = skin_mesh.node_normal_tensors();
+        node_area.resize(n, 0.0);
+        node_normal.resize(n, Vec3::zeros());
+        node_normal_tensor.resize(n, Mat3::zeros());
+        let edges = skin_mesh.edges();
+        let edge_rest_length: Vec<f64> =
+            edges.iter().map(|e| (points[e.nodes[1]] - points[e.nodes[0]]).norm()).collect();
+        let edge_skin_stiffness: Vec<f64> = edges
+            .iter()
+            .zip(&edge_rest_length)
+            .map(|(e, l)| {
+                let area_sum: f64 = e.triangles.iter().map(|&t| skin_mesh.triangle_area(t)).sum();
+                material.skin_stiffness * area_sum / (l * l)
+            })
+            .collect();
+        let mesh = SurfaceMesh { vertices: points, triangles: surface };
+        let rest_volume = crate::geometry::enclosed_volume(&mesh.vertices, &mesh.triangles);
+        let zeros = vec![0.0; n];
+        Ok(Model {
+            edge_shear_layer: vec![Mat3::zeros(); edges.len()],
+            edges,
+            edge_rest_length,
+            edge_skin_stiffness,
+            node_area,
+            node_normal,
+            node_normal_tensor,
+            node_height: zeros.clone(),
+            node_volume: solid.node_volume,
+            column_length: zeros.clone(),
+            node_mass,
+            k_normal: zeros.clone(),
+            k_shear: zeros.clone(),
+            k_bulk: zeros,
+            // The diagonal blocks act like the volume springs of §5: f_i = -K_ii u_i.
+            volume_spring: solid.diagonal,
+            rest_volume_gradient: vec![Vec3::zeros(); n],
+            rest_volume,
+            centroid: mesh.volume_centroid(),
+            bulk_modulus: 0.0,
+            fixed_dof,
+            n_surface: surface_nodes,
+            pairs: solid.pairs,
+            pair_stiffness: solid.blocks,
+            mesh,
+            material,
+            options,
+        })
+    }
+
+    /// True when the forces are linear in the positions (no bulk term, no
+    /// skin springs, no edge springs of a VMSS): the stiffness is constant.
+    pub fn is_linear(&self) -> bool {
+        self.bulk_modulus == 0.0 && self.options.scheme != Scheme::Vmss && self.edge_skin_stiffness.iter().all(|&k| k == 0.0)
     }
 
     pub fn n_dofs(&self) -> usize {

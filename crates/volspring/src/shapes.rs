@@ -82,3 +82,84 @@ pub fn icosphere(subdivisions: usize, radius: f64) -> SurfaceMesh {
     let v = v.into_iter().map(|p| p * radius).collect();
     SurfaceMesh::new(v, f).expect("icosphere is a valid closed surface")
 }
+
+/// A tetrahedral box: `lengths` (m) centred at the origin, `divisions`
+/// cells along each side, every cell split into six tetrahedra around its
+/// main diagonal (Kuhn), so neighbouring cells share faces. Returns
+/// `(points, tets, surface, n_surface)` with the surface nodes first and the
+/// surface triangles outward — the input `Model::solid` takes.
+pub fn box_solid(lengths: [f64; 3], divisions: [usize; 3]) -> (Vec<Vec3>, Vec<[usize; 4]>, Vec<[usize; 3]>, usize) {
+    let [nx, ny, nz] = divisions;
+    assert!(nx >= 1 && ny >= 1 && nz >= 1);
+    let grid = |i: usize, j: usize, k: usize| i + (nx + 1) * (j + (ny + 1) * k);
+    let on_boundary = |i: usize, j: usize, k: usize| i == 0 || j == 0 || k == 0 || i == nx || j == ny || k == nz;
+    // Surface nodes first, then interior ones.
+    let total = (nx + 1) * (ny + 1) * (nz + 1);
+    let mut order = vec![usize::MAX; total];
+    let mut points = Vec::with_capacity(total);
+    for pass in [true, false] {
+        for k in 0..=nz {
+            for j in 0..=ny {
+                for i in 0..=nx {
+                    if on_boundary(i, j, k) == pass {
+                        order[grid(i, j, k)] = points.len();
+                        points.push(Vec3::new(
+                            lengths[0] * (i as f64 / nx as f64 - 0.5),
+                            lengths[1] * (j as f64 / ny as f64 - 0.5),
+                            lengths[2] * (k as f64 / nz as f64 - 0.5),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let n_surface = total - nx.saturating_sub(1) * ny.saturating_sub(1) * nz.saturating_sub(1);
+    // Six tetrahedra per cell: paths from corner 000 to 111 along the axes.
+    const PATHS: [[usize; 3]; 6] = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let mut tets = Vec::with_capacity(6 * nx * ny * nz);
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                for path in PATHS {
+                    let mut c = [i, j, k];
+                    let mut tet = [order[grid(c[0], c[1], c[2])]; 4];
+                    for (s, &axis) in path.iter().enumerate() {
+                        c[axis] += 1;
+                        tet[s + 1] = order[grid(c[0], c[1], c[2])];
+                    }
+                    let [a, b, cc, d] = tet.map(|t| points[t]);
+                    if (b - a).dot(&(cc - a).cross(&(d - a))) < 0.0 {
+                        tet.swap(2, 3);
+                    }
+                    tets.push(tet);
+                }
+            }
+        }
+    }
+    // Boundary faces appear in exactly one tetrahedron; orient them outward.
+    let mut faces: HashMap<[usize; 3], ([usize; 3], usize)> = HashMap::new();
+    for (t, tet) in tets.iter().enumerate() {
+        for skip in 0..4 {
+            let f: Vec<usize> = (0..4).filter(|&q| q != skip).map(|q| tet[q]).collect();
+            let mut key = [f[0], f[1], f[2]];
+            key.sort_unstable();
+            let e = faces.entry(key).or_insert(([f[0], f[1], f[2]], t));
+            if e.1 != t {
+                e.1 = usize::MAX;
+            }
+        }
+    }
+    let mut surface = Vec::new();
+    for (_, (f, t)) in faces {
+        if t == usize::MAX {
+            continue;
+        }
+        let tet = tets[t];
+        let opposite = *tet.iter().find(|q| !f.contains(q)).unwrap();
+        let [a, b, c] = f.map(|q| points[q]);
+        let normal = (b - a).cross(&(c - a));
+        surface.push(if normal.dot(&(points[opposite] - a)) > 0.0 { [f[0], f[2], f[1]] } else { f });
+    }
+    surface.sort_unstable();
+    (points, tets, surface, n_surface)
+}

@@ -87,6 +87,7 @@ fn factor_system(
 ) -> Result<()> {
     let sc = &mut state.scratch;
     sc.bulk_cache_valid = false;
+    sc.system_generation += 1;
     sc.matrix.clear();
     let x: &[Vec3] = if x_at_rest { model.rest_positions() } else { &state.positions };
     let m = &mut sc.matrix;
@@ -177,6 +178,7 @@ fn solve_with_bulk(model: &Model, state: &mut State, linear: LinearSolver, froze
         sc.bulk_vz = sc.bulk_v.iter().zip(&sc.bulk_u).map(|(a, b)| a * b).sum();
         sc.bulk_cache_valid = frozen;
         sc.bulk_refreshes += 1;
+        sc.system_generation += 1;
     } else if let Err(e) = linear_solve(sc, &mut rhs, linear) {
         sc.rhs = rhs;
         return Err(e);
@@ -188,6 +190,60 @@ fn solve_with_bulk(model: &Model, state: &mut State, linear: LinearSolver, froze
         *r -= s * z;
     }
     Ok(())
+}
+
+/// Adds the tool's contact response to the update in `state.scratch.rhs`
+/// (§14): the system solved is the one just used for the update, including
+/// the bulk rank-one by Sherman-Morrison (§8.2).
+fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Result<()> {
+    if state.contact.tool.is_none() {
+        state.contact.force = Vec3::zeros();
+        state.contact.nodes.clear();
+        state.contact.node_force.clear();
+        state.contact.node_normal.clear();
+        return Ok(());
+    }
+    let n = model.n_nodes();
+    let State { contact, positions, scratch: sc, .. } = state;
+    let mut delta = std::mem::take(&mut sc.rhs);
+    let generation = sc.system_generation;
+    let bulk = model.bulk_modulus > 0.0;
+    let mut failure = None;
+    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, |j, out| {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for a in 0..3 {
+            let d = 3 * j + a;
+            if !model.fixed_dof[d] {
+                out[a * 3 * n + d] = 1.0;
+            }
+        }
+        match linear {
+            LinearSolver::Direct | LinearSolver::DirectSingle => sc.cholesky.solve3(out),
+            LinearSolver::ConjugateGradient { max_iterations, .. } => {
+                let tight = LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) };
+                for col in out.chunks_mut(3 * n) {
+                    if let Err(e) = linear_solve(sc, col, tight) {
+                        failure = Some(e);
+                    }
+                }
+            }
+        }
+        if bulk {
+            for col in out.chunks_mut(3 * n) {
+                let vy: f64 = sc.bulk_v.iter().zip(col.iter()).map(|(a, b)| a * b).sum();
+                let s = vy / (1.0 + sc.bulk_vz);
+                for (c, z) in col.iter_mut().zip(&sc.bulk_u) {
+                    *c -= s * z;
+                }
+            }
+        }
+    });
+    sc.contact_solves += solves as u64;
+    sc.rhs = delta;
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// One backward-Euler step of size `dt` (s): solves
@@ -238,6 +294,7 @@ pub fn step_implicit(model: &Model, state: &mut State, dt: f64, settings: &Impli
             state.scratch.frozen_dt = h;
         }
         solve_with_bulk(model, state, settings.linear, settings.matrix == MatrixUpdate::Frozen)?;
+        apply_contact(model, state, settings.linear)?;
         let mut update = 0.0f64;
         let mut finite = true;
         for i in 0..n {
@@ -315,6 +372,7 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
         .fold(0.0f64, f64::max)
         .max(1e-300);
     let mut residual = f64::INFINITY;
+    let mut contact_on_tool = state.contact.tool.is_none();
     for it in 1..=max_iterations {
         let sc = &mut state.scratch;
         state.volume = internal_forces(model, &state.positions, &state.velocities, &state.weights, &mut sc.force, &mut sc.grad);
@@ -324,19 +382,50 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
             for a in 0..3 {
                 let d = 3 * i + a;
                 sc.rhs[d] = if model.fixed_dof[d] { 0.0 } else { r[a] };
-                residual = residual.max(sc.rhs[d].abs());
             }
         }
-        if residual <= tolerance * load_scale {
+        // The update solves for the total contact force each iteration
+        // (§14), so the right-hand side leaves it out; the residual has it.
+        for d in 0..3 * n {
+            if !model.fixed_dof[d] {
+                sc.v_tmp[d / 3][d % 3] = sc.rhs[d];
+            }
+        }
+        let c = &state.contact;
+        let mut contact_scale = 0.0f64;
+        for ((&j, &lam), nrm) in c.nodes.iter().zip(&c.node_force).zip(&c.node_normal) {
+            sc.v_tmp[j] += lam * nrm;
+            contact_scale = contact_scale.max(lam);
+        }
+        for d in 0..3 * n {
+            if !model.fixed_dof[d] {
+                residual = residual.max(sc.v_tmp[d / 3][d % 3].abs());
+            }
+        }
+        let scale = load_scale.max(contact_scale);
+        if (it > 1 || state.contact.tool.is_none()) && residual <= tolerance * scale && contact_on_tool {
             return Ok(StaticReport { iterations: it - 1, residual });
         }
-        factor_system(model, state, false, 0.0, 0.0, LinearSolver::Direct)?;
+        // A linear model's matrix does not depend on x: factor it once
+        // (which also keeps the contact's cached columns, §14).
+        if it == 1 || !model.is_linear() {
+            factor_system(model, state, false, 0.0, 0.0, LinearSolver::Direct)?;
+        }
         state.scratch.frozen_valid = false;
         solve_with_bulk(model, state, LinearSolver::Direct, false)?;
+        apply_contact(model, state, LinearSolver::Direct)?;
         for i in 0..n {
             let sc = &state.scratch;
             state.positions[i] += Vec3::new(sc.rhs[3 * i], sc.rhs[3 * i + 1], sc.rhs[3 * i + 2]);
         }
+        // The constraint is linearised about the predicted positions; the
+        // press has converged when the contact nodes lie on the sphere.
+        contact_on_tool = match state.contact.tool {
+            None => true,
+            Some(t) => state.contact.nodes.iter().all(|&j| {
+                ((state.positions[j] - t.centre).norm() - t.radius).abs() <= 1e-9 * t.radius
+            }),
+        };
         if !state.is_finite() {
             return Err(Error::Solver("the static solve diverged (non-finite positions)".into()));
         }

@@ -23,6 +23,8 @@ pub struct State {
     pub volume: f64,
     /// Newton iterations used by the last step.
     pub last_iterations: usize,
+    /// The rigid tool and the contact forces of the last step (§14).
+    pub contact: crate::contact::Contact,
     pub(crate) scratch: Scratch,
 }
 
@@ -49,6 +51,11 @@ pub(crate) struct Scratch {
     pub bulk_vz: f64,
     /// How many times the cached rank-one was rebuilt (a second solve).
     pub bulk_refreshes: u64,
+    /// Counts changes of the solved system (factorisations and rank-one
+    /// refreshes): cached contact columns are valid for one value (§14).
+    pub system_generation: u64,
+    /// Contact column solves made so far (§14).
+    pub contact_solves: u64,
 }
 
 impl State {
@@ -58,6 +65,10 @@ impl State {
         let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); n];
         for e in &model.edges {
             let [i, j] = e.nodes;
+            neighbours[i].push(j);
+            neighbours[j].push(i);
+        }
+        for &[i, j] in &model.pairs {
             neighbours[i].push(j);
             neighbours[j].push(i);
         }
@@ -71,6 +82,7 @@ impl State {
             weights: vec![1.0; n],
             volume: model.rest_volume,
             last_iterations: 0,
+            contact: Default::default(),
             scratch: Scratch {
                 force: vec![Vec3::zeros(); n],
                 grad: vec![Vec3::zeros(); n],
@@ -88,6 +100,8 @@ impl State {
                 bulk_cache_valid: false,
                 bulk_vz: 0.0,
                 bulk_refreshes: 0,
+                system_generation: 0,
+                contact_solves: 0,
             },
         })
     }
@@ -165,6 +179,28 @@ impl State {
     /// Times the frozen solver rebuilt its cached bulk rank-one (§8.3).
     pub fn bulk_refreshes(&self) -> u64 {
         self.scratch.bulk_refreshes
+    }
+
+    /// Column solves the contact has needed so far (§14): one per node
+    /// that touches the tool, per factorisation.
+    pub fn contact_solves(&self) -> u64 {
+        self.scratch.contact_solves
+    }
+
+    /// Sets the rigid sphere tool (centre, radius in m) or removes it.
+    pub fn set_tool(&mut self, tool: Option<crate::contact::SphereTool>) -> Result<()> {
+        if let Some(t) = &tool {
+            t.validate()?;
+        }
+        self.contact.tool = tool;
+        if tool.is_none() {
+            // No tool, no contact forces (the static residual includes them).
+            self.contact.force = Vec3::zeros();
+            self.contact.nodes.clear();
+            self.contact.node_force.clear();
+            self.contact.node_normal.clear();
+        }
+        Ok(())
     }
 
     /// Non-zeros of the Cholesky factor (what a direct solve streams).

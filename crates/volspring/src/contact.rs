@@ -1,0 +1,268 @@
+//! A rigid sphere in frictionless, unilateral contact with the surface
+//! (docs/model.md §14): the fingertip tool of the press and of the haptic
+//! loop.
+//!
+//! The contact is implicit. After the solver's unconstrained update
+//! `Δ₀ = S⁻¹ r`, every surface node `j` predicted inside the sphere may
+//! carry a normal force `λ_j n_j` (N, `λ_j ≥ 0`) whose response is
+//! `S⁻¹ (λ_j n_j e_j)`; the forces solve the small complementarity problem
+//! `g₀ + A λ ≥ 0, λ ≥ 0, λᵀ(g₀ + A λ) = 0` with the capacitance matrix
+//! `A_ij = n_iᵀ [S⁻¹ (n_j e_j)]_i` (James & Pai's ArtDefo). The felt force
+//! is therefore the tissue's own, not a coupling spring's.
+
+use crate::geometry::Vec3;
+
+/// The tool: a rigid sphere, centre in m, radius in m.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SphereTool {
+    pub centre: Vec3,
+    pub radius: f64,
+}
+
+impl SphereTool {
+    pub fn validate(&self) -> crate::Result<()> {
+        if !self.centre.iter().all(|c| c.is_finite()) {
+            return Err(crate::Error::Input("the tool centre must be finite".into()));
+        }
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            return Err(crate::Error::Input(format!("tool radius = {} m must be positive", self.radius)));
+        }
+        Ok(())
+    }
+}
+
+/// What the last contact solve found, and its scratch (sized on first use;
+/// the column pool only grows when more nodes touch than ever before).
+#[derive(Default)]
+pub struct Contact {
+    /// The tool, or None for no contact.
+    pub tool: Option<SphereTool>,
+    /// Total force of the tool on the tissue, N (the device feels minus this).
+    pub force: Vec3,
+    /// Nodes in contact after the last solve and their normal forces `λ_j`, N.
+    pub nodes: Vec<usize>,
+    pub node_force: Vec<f64>,
+    /// Node normals `n_j` (unit, out of the tool) of the contact nodes.
+    pub node_normal: Vec<Vec3>,
+    // Cached columns S⁻¹ e_{3j+a} (a = 0, 1, 2) of a node, 3 × 3n values,
+    // valid for one factorisation (`generation`).
+    slot_of: Vec<u32>,
+    slot_node: Vec<usize>,
+    columns: Vec<Vec<f64>>,
+    generation: u64,
+    // Complementarity scratch.
+    candidates: Vec<usize>,
+    cand_normal: Vec<Vec3>,
+    cand_gap: Vec<f64>,
+    active: Vec<usize>,
+    lambda: Vec<f64>,
+    a: Vec<f64>,
+    l: Vec<f64>,
+    gap_now: Vec<f64>,
+}
+
+/// Solves for the contact forces given the unconstrained update `delta`
+/// (3n, m) from the current positions `x`, and adds their response
+/// to `delta`. `column(j, out)` must fill `out` (3 × 3n, column-major) with
+/// `S⁻¹ e_{3j+a}` for a = 0, 1, 2 (zero on fixed dofs); `generation`
+/// changes whenever `S` does. Returns the number of column solves made.
+pub fn solve_contact(
+    contact: &mut Contact,
+    x: &[Vec3],
+    n_surface: usize,
+    fixed_dof: &[bool],
+    delta: &mut [f64],
+    generation: u64,
+    mut column: impl FnMut(usize, &mut [f64]),
+) -> usize {
+    contact.force = Vec3::zeros();
+    contact.nodes.clear();
+    contact.node_force.clear();
+    contact.node_normal.clear();
+    let Some(tool) = contact.tool else {
+        return 0;
+    };
+    let n = x.len();
+    if contact.slot_of.len() != n || contact.generation != generation {
+        contact.slot_of.clear();
+        contact.slot_of.resize(n, u32::MAX);
+        contact.slot_node.clear();
+        contact.generation = generation;
+    }
+    // Candidates: free surface nodes whose prediction is near the sphere.
+    // The constraint is linearised about the current positions,
+    // `g_j ≈ |x_j - c| - R + n_jᵀ Δ_j` with `n_j = (x_j - c)/|x_j - c|`, so
+    // repeated solves (Newton, or the steps of a held press) converge to
+    // nodes on the sphere with forces along its true normals.
+    contact.candidates.clear();
+    contact.cand_normal.clear();
+    contact.cand_gap.clear();
+    let r = tool.radius;
+    for j in 0..n_surface {
+        if (0..3).all(|a| fixed_dof[3 * j + a]) {
+            continue;
+        }
+        let dj = Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2]);
+        let (d, dy) = (x[j] - tool.centre, x[j] + dj - tool.centre);
+        let dist = d.norm();
+        // A margin: a node just outside may be pulled in by its neighbours' forces.
+        if dy.norm().min(dist) < 1.5 * r && dist > 1e-9 * r {
+            let nrm = d / dist;
+            contact.candidates.push(j);
+            contact.cand_normal.push(nrm);
+            contact.cand_gap.push(dist - r + nrm.dot(&dj));
+        }
+    }
+    let m = contact.candidates.len();
+    if m == 0 || contact.cand_gap.iter().all(|&g| g >= 0.0) {
+        return 0;
+    }
+    let mut solves = 0;
+    let tol = 1e-9 * r;
+    // Active set: start with every node predicted inside.
+    contact.active.clear();
+    for c in 0..m {
+        if contact.cand_gap[c] < 0.0 {
+            contact.active.push(c);
+        }
+    }
+    contact.gap_now.resize(m, 0.0);
+    for _round in 0..4 * m + 8 {
+        // Columns for the active nodes.
+        for &c in &contact.active {
+            let j = contact.candidates[c];
+            if contact.slot_of[j] == u32::MAX {
+                let s = contact.slot_node.len();
+                if contact.columns.len() <= s {
+                    contact.columns.push(vec![0.0; 9 * n]);
+                }
+                column(j, &mut contact.columns[s]);
+                solves += 1;
+                contact.slot_of[j] = s as u32;
+                contact.slot_node.push(j);
+            }
+        }
+        // Capacitance matrix over the active set, then λ by Cholesky.
+        let k = contact.active.len();
+        contact.a.resize(k * k, 0.0);
+        contact.l.resize(k * k, 0.0);
+        contact.lambda.resize(k, 0.0);
+        for (q, &cq) in contact.active.iter().enumerate() {
+            for (p, &cp) in contact.active.iter().enumerate() {
+                contact.a[p * k + q] = response(contact, cp, cq);
+            }
+        }
+        for (p, &cp) in contact.active.iter().enumerate() {
+            contact.lambda[p] = -contact.cand_gap[cp];
+        }
+        if !cholesky_solve(&contact.a, &mut contact.l, &mut contact.lambda, k) {
+            // Not positive definite (rounding in a degenerate set): drop the last.
+            contact.active.pop();
+            continue;
+        }
+        // Drop pulling nodes (most negative first), else add the most violated.
+        if let Some((p, _)) = contact.lambda.iter().enumerate().filter(|(_, &l)| l < 0.0).min_by(|a, b| a.1.total_cmp(b.1)) {
+            contact.active.remove(p);
+            continue;
+        }
+        let mut worst: Option<(usize, f64)> = None;
+        for c in 0..m {
+            let mut g = contact.cand_gap[c];
+            for (p, &cp) in contact.active.iter().enumerate() {
+                g += response(contact, c, cp) * contact.lambda[p];
+            }
+            contact.gap_now[c] = g;
+            if g < -tol && !contact.active.contains(&c) && worst.is_none_or(|(_, w)| g < w) {
+                worst = Some((c, g));
+            }
+        }
+        match worst {
+            Some((c, _)) => contact.active.push(c),
+            None => break,
+        }
+    }
+    // Apply: delta += Σ λ_p S⁻¹(n_p e_p).
+    for (p, &cp) in contact.active.iter().enumerate() {
+        let (j, nrm, lam) = (contact.candidates[cp], contact.cand_normal[cp], contact.lambda[p]);
+        let col = &contact.columns[contact.slot_of[j] as usize];
+        for (d, dv) in delta.iter_mut().enumerate() {
+            *dv += lam * (nrm.x * col[d] + nrm.y * col[3 * n + d] + nrm.z * col[6 * n + d]);
+        }
+        contact.force += lam * nrm;
+        contact.nodes.push(j);
+        contact.node_force.push(lam);
+        contact.node_normal.push(nrm);
+    }
+    solves
+}
+
+/// `n_pᵀ [S⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per newton on
+/// candidate q (m/N). Needs q's columns.
+#[inline]
+fn response(c: &Contact, p: usize, q: usize) -> f64 {
+    let (jp, jq) = (c.candidates[p], c.candidates[q]);
+    let (np, nq) = (c.cand_normal[p], c.cand_normal[q]);
+    let col = &c.columns[c.slot_of[jq] as usize];
+    let n3 = col.len() / 3;
+    let mut s = 0.0;
+    for a in 0..3 {
+        for b in 0..3 {
+            s += np[a] * nq[b] * col[b * n3 + 3 * jp + a];
+        }
+    }
+    s
+}
+
+/// Solves the dense symmetric positive definite `A y = b` (k × k, row-major)
+/// in place in `b` with `l` as the factor's storage; false if A is not
+/// positive definite.
+fn cholesky_solve(a: &[f64], l: &mut [f64], b: &mut [f64], k: usize) -> bool {
+    for i in 0..k {
+        for j in 0..=i {
+            // Symmetrise: the response matrix is symmetric up to rounding.
+            let mut s = 0.5 * (a[i * k + j] + a[j * k + i]);
+            for p in 0..j {
+                s -= l[i * k + p] * l[j * k + p];
+            }
+            if i == j {
+                if !(s > 0.0) {
+                    return false;
+                }
+                l[i * k + i] = s.sqrt();
+            } else {
+                l[i * k + j] = s / l[j * k + j];
+            }
+        }
+    }
+    for i in 0..k {
+        let mut s = b[i];
+        for p in 0..i {
+            s -= l[i * k + p] * b[p];
+        }
+        b[i] = s / l[i * k + i];
+    }
+    for i in (0..k).rev() {
+        let mut s = b[i];
+        for p in i + 1..k {
+            s -= l[p * k + i] * b[p];
+        }
+        b[i] = s / l[i * k + i];
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cholesky_solve;
+
+    #[test]
+    fn cholesky_solves_a_small_system_by_hand() {
+        // [4 2; 2 3] y = [2; 5] -> y = [-0.5, 2].
+        let a = [4.0, 2.0, 2.0, 3.0];
+        let mut l = [0.0; 4];
+        let mut b = [2.0, 5.0];
+        assert!(cholesky_solve(&a, &mut l, &mut b, 2));
+        assert!((b[0] + 0.5).abs() < 1e-14 && (b[1] - 2.0).abs() < 1e-14);
+        assert!(!cholesky_solve(&[1.0, 2.0, 2.0, 1.0], &mut l, &mut [1.0, 1.0], 2));
+    }
+}

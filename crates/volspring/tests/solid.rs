@@ -1,0 +1,183 @@
+//! The solid model (docs/model.md §13) and the sphere tool (§14): physical
+//! identities on small boxes anyone can check by hand.
+
+mod common;
+
+use volspring::forces::{elastic_energy, internal_forces, stiffness_blocks};
+use volspring::geometry::Vec3;
+use volspring::shapes::box_solid;
+use volspring::{solve_static, step_implicit, ImplicitSettings, Material, Model, ModelOptions, SphereTool, State};
+
+fn solid_box(l: [f64; 3], d: [usize; 3], e: f64, nu: f64, fixed: impl Fn(&Vec3) -> [bool; 3]) -> Model {
+    let (points, tets, surface, ns) = box_solid(l, d);
+    let fixed = points.iter().map(fixed).collect();
+    let options = ModelOptions { fixed, damping_mass: 2.0, damping_stiffness: 0.002, ..Default::default() };
+    Model::solid(points, tets, surface, ns, Material::new(e, nu, 0.1).unwrap(), options).unwrap()
+}
+
+/// Consistent nodal shares of a uniform pressure `p` (Pa) on the top face.
+fn top_pressure(model: &Model, p: f64) -> Vec<Vec3> {
+    let x = model.rest_positions();
+    let top = x.iter().map(|v| v.z).fold(f64::MIN, f64::max);
+    let mut f = vec![Vec3::zeros(); x.len()];
+    for tri in &model.mesh.triangles {
+        if tri.iter().all(|&i| (x[i].z - top).abs() < 1e-12) {
+            let area = 0.5 * (x[tri[1]] - x[tri[0]]).cross(&(x[tri[2]] - x[tri[0]])).norm();
+            for &i in tri {
+                f[i].z -= p * area / 3.0;
+            }
+        }
+    }
+    f
+}
+
+#[test]
+fn uniaxial_stress_on_rollers_is_exact() {
+    // Constant strain is in the P1 space and the nodal dilatation of a
+    // constant field is that constant: the patch test must hold to rounding.
+    let (e, nu, h) = (3000.0, 0.45, 0.1);
+    let model = solid_box([h, h, h], [4, 4, 4], e, nu, |p| {
+        [p.x.abs() < 1e-12, p.y.abs() < 1e-12, (p.z + h / 2.0).abs() < 1e-12]
+    });
+    // The rollers above sit on the planes x = 0 and y = 0 through the centre.
+    let mut state = State::new(&model).unwrap();
+    let sigma = 30.0;
+    state.set_external_force(&top_pressure(&model, sigma)).unwrap();
+    solve_static(&model, &mut state, 20, 1e-12).unwrap();
+    let strain_z = -sigma / e;
+    for (x, x0) in state.positions.iter().zip(model.rest_positions()) {
+        let u = x - x0;
+        assert!((u.z - strain_z * (x0.z + h / 2.0)).abs() < 1e-9 * h, "u_z {u:?} at {x0:?}");
+        assert!((u.x + nu * strain_z * x0.x).abs() < 1e-9 * h, "u_x {u:?} at {x0:?}");
+        assert!((u.y + nu * strain_z * x0.y).abs() < 1e-9 * h, "u_y {u:?} at {x0:?}");
+    }
+}
+
+#[test]
+fn forces_are_minus_the_energy_gradient_and_blocks_its_hessian() {
+    let model = solid_box([0.1, 0.08, 0.06], [2, 2, 2], 1000.0, 0.3, |_| [false; 3]);
+    let n = model.n_nodes();
+    let mut rng = common::Rng::new(7);
+    let x = common::perturbed(model.rest_positions(), 1e-3, &mut rng);
+    let v = vec![Vec3::zeros(); n];
+    let w = vec![1.0; n];
+    let mut f = vec![Vec3::zeros(); n];
+    let mut g = vec![Vec3::zeros(); n];
+    internal_forces(&model, &x, &v, &w, &mut f, &mut g);
+    let h = 1e-7;
+    let mut worst: f64 = 0.0;
+    let scale = f.iter().map(|q| q.amax()).fold(0.0, f64::max);
+    for i in 0..n {
+        for a in 0..3 {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[i][a] += h;
+            xm[i][a] -= h;
+            let fd = -(elastic_energy(&model, &xp) - elastic_energy(&model, &xm)) / (2.0 * h);
+            worst = worst.max((fd - f[i][a]).abs() / scale);
+        }
+    }
+    assert!(worst < 1e-6, "force vs -dE/dx: {worst:e}");
+    // K = -dF/dx, column by column against a central difference.
+    let mut dense = common::Dense::zeros(3 * n);
+    stiffness_blocks(&model, &x, &w, false, |i, j, b| dense.add_block(i, j, b));
+    let mut worst: f64 = 0.0;
+    for j in 0..n {
+        for b in 0..3 {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[j][b] += h;
+            xm[j][b] -= h;
+            let (mut fp, mut fm) = (f.clone(), f.clone());
+            internal_forces(&model, &xp, &v, &w, &mut fp, &mut g);
+            internal_forces(&model, &xm, &v, &w, &mut fm, &mut g);
+            for i in 0..n {
+                for a in 0..3 {
+                    let fd = -(fp[i][a] - fm[i][a]) / (2.0 * h);
+                    worst = worst.max((fd - dense.get(3 * i + a, 3 * j + b)).abs() / dense.max_abs());
+                }
+            }
+        }
+    }
+    assert!(worst < 1e-7, "K vs -dF/dx: {worst:e}");
+}
+
+#[test]
+fn rigid_motions_cost_nothing_and_energy_scales_with_the_square() {
+    let model = solid_box([0.1, 0.1, 0.1], [2, 3, 2], 500.0, 0.49, |_| [false; 3]);
+    let x0 = model.rest_positions().to_vec();
+    let c = Vec3::new(0.01, -0.02, 0.03);
+    let omega = Vec3::new(0.3, -0.2, 0.5) * 1e-3;
+    // A translation and an infinitesimal rotation: no strain, no energy.
+    let moved: Vec<Vec3> = x0.iter().map(|p| p + c + omega.cross(&(p - Vec3::new(0.02, 0.0, -0.01)))).collect();
+    let e_rigid = elastic_energy(&model, &moved);
+    let mut rng = common::Rng::new(3);
+    let u = common::perturbed(&vec![Vec3::zeros(); x0.len()], 1e-3, &mut rng);
+    let at = |s: f64| -> Vec<Vec3> { x0.iter().zip(&u).map(|(p, q)| p + s * q).collect() };
+    let (e1, e2) = (elastic_energy(&model, &at(1.0)), elastic_energy(&model, &at(2.0)));
+    assert!(e_rigid < 1e-12 * e1, "rigid motion energy {e_rigid:e} vs {e1:e}");
+    assert!((e2 / e1 - 4.0).abs() < 1e-10, "E(2u)/E(u) = {}", e2 / e1);
+    let total: f64 = model.node_mass.iter().sum();
+    assert!((total - 0.1).abs() < 1e-14);
+}
+
+#[test]
+fn sphere_contact_is_unilateral_and_in_equilibrium() {
+    let (l, r, depth) = (0.1, 0.01, 0.002);
+    let model = solid_box([l, l, 0.05], [8, 8, 4], 3000.0, 0.45, |p| [(p.z + 0.025).abs() < 1e-12; 3]);
+    let mut state = State::new(&model).unwrap();
+    let centre = Vec3::new(0.0, 0.0, 0.025 + r - depth);
+    state.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
+    solve_static(&model, &mut state, 30, 1e-10).unwrap();
+    let c = &state.contact;
+    assert!(!c.nodes.is_empty());
+    assert!(c.node_force.iter().all(|&l| l >= 0.0), "a node pulls: {:?}", c.node_force);
+    // No surface node inside the sphere; the ones pushed lie on it.
+    for j in 0..model.n_surface {
+        let d = (state.positions[j] - centre).norm();
+        assert!(d > r - 1e-9, "node {j} is {:e} m inside", r - d);
+    }
+    for &j in &c.nodes {
+        let off = ((state.positions[j] - centre).norm() - r).abs();
+        assert!(off < 1e-6 * r, "node {j} is {off:e} m off the sphere");
+    }
+    // The press pushes down; the fixed base carries it: the body pushes on
+    // its supports (internal forces on the fixed nodes) with the tool's force.
+    // (The Kuhn tetrahedra are not mirror-symmetric, so a small sideways
+    // share is allowed.)
+    assert!(c.force.z < 0.0 && c.force.xy().norm() < 0.1 * c.force.z.abs(), "{:?}", c.force);
+    let n = model.n_nodes();
+    let mut f = vec![Vec3::zeros(); n];
+    let mut g = vec![Vec3::zeros(); n];
+    internal_forces(&model, &state.positions, &vec![Vec3::zeros(); n], &vec![1.0; n], &mut f, &mut g);
+    let on_supports: Vec3 = (0..n).filter(|&i| model.fixed_dof[3 * i]).map(|i| f[i]).sum();
+    assert!((on_supports - c.force).norm() < 1e-6 * c.force.norm(), "supports {on_supports:?} tool {:?}", c.force);
+    // Releasing the tool: the body goes back to rest.
+    state.set_tool(None).unwrap();
+    solve_static(&model, &mut state, 30, 1e-10).unwrap();
+    let back = state.positions.iter().zip(model.rest_positions()).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    assert!(back < 1e-12, "{back:e}");
+}
+
+#[test]
+fn a_held_tool_settles_to_the_static_press_in_the_realtime_setting() {
+    let (r, depth) = (0.008, 0.003);
+    let model = solid_box([0.08, 0.08, 0.04], [6, 6, 3], 3000.0, 0.45, |p| [(p.z + 0.02).abs() < 1e-12; 3]);
+    let centre = Vec3::new(0.0, 0.0, 0.02 + r - depth);
+    let mut stat = State::new(&model).unwrap();
+    stat.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
+    solve_static(&model, &mut stat, 30, 1e-10).unwrap();
+    let mut dynamic = State::new(&model).unwrap();
+    dynamic.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
+    let settings = ImplicitSettings::realtime();
+    let mut energy_prev = f64::INFINITY;
+    for step in 0..6000 {
+        step_implicit(&model, &mut dynamic, 1e-3, &settings).unwrap();
+        if step > 3000 {
+            // Held still, the contact never gains energy (passivity).
+            let e = dynamic.kinetic_energy(&model) + elastic_energy(&model, &dynamic.positions);
+            assert!(e <= energy_prev * (1.0 + 1e-6) + 1e-15, "energy grew at step {step}");
+            energy_prev = e;
+        }
+    }
+    let (fs, fd) = (stat.contact.force, dynamic.contact.force);
+    assert!((fs - fd).norm() < 0.01 * fs.norm(), "static {fs:?} vs settled {fd:?}");
+}
