@@ -97,7 +97,10 @@ def _number(msg, key, lo=None, hi=None, required=True):
     v = msg[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise BadMessage(f"field {key!r} must be a number, got {type(v).__name__}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:
+        v = math.inf
     if not math.isfinite(v):
         raise BadMessage(f"field {key!r} must be finite")
     if lo is not None and not (lo <= v <= hi):
