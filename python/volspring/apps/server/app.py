@@ -35,7 +35,7 @@ from typing import Optional
 import numpy as np
 
 from .host import DEFAULTS, SimulationHost, builtin_model, fixed_region
-from .protocol import MAX_MESSAGE_BYTES, BadMessage, parse_message
+from .protocol import MAX_MESSAGE_BYTES, BadMessage, parse_message, shown
 
 __all__ = ["create_app", "serve", "free_port", "ServerThread", "WEB_DIR", "viewer_dir", "MAX_UPLOAD_BYTES",
            "MAX_UPLOAD_NODES", "LOCAL_HOSTS", "MAX_QUEUED_BYTES", "SEND_TIMEOUT", "STREAM_HZ",
@@ -212,15 +212,15 @@ class _Guard:
         host = headers.get("host", "")
         if _host_name(host) not in self.hosts:
             return await self._deny(scope, receive, send, 400,
-                                    f"this server does not serve the host name {host!r}; open it as "
+                                    f"this server does not serve the host name {shown(host)}; open it as "
                                     f"one of {', '.join(sorted(self.hosts))} (the address it was started on)")
         origin = headers.get("origin")
         unsafe = scope["type"] == "websocket" or scope.get("method") not in self.SAFE_METHODS
         if origin is not None and unsafe and not self._origin_ok(origin, host):
             return await self._deny(scope, receive, send, 403,
-                                    f"requests from the page origin {origin!r} are refused: this server "
+                                    f"requests from the page origin {shown(origin, 100)} are refused: this server "
                                     "accepts only its own pages (start it with --allow-origin "
-                                    f"{origin} to allow that origin)")
+                                    f"{origin[:100]} to allow that origin)")
         await self.app(scope, receive, send)
 
     def _origin_ok(self, origin: str, host: str) -> bool:
@@ -438,7 +438,7 @@ class _Demo:
         name = Path(q.get("filename", "")).name
         ext = Path(name).suffix.lower()
         if ext not in UPLOAD_TYPES:
-            raise BadMessage(f"unsupported file type {ext or '(none)'!r}: upload an .stl, .obj or .ply file")
+            raise BadMessage(f"unsupported file type {shown(ext) if ext else '(none)'}: upload an .stl, .obj or .ply file")
         try:
             value = float(q.get("value", "0.1"))
         except ValueError:

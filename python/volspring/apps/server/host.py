@@ -11,7 +11,7 @@ from typing import Any, Dict, Optional
 
 import numpy as np
 
-from .protocol import BadMessage, pack_frame
+from .protocol import BadMessage, pack_frame, shown
 
 __all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fixed_region"]
 
@@ -28,7 +28,7 @@ def fixed_region(vertices: np.ndarray, mode: str = "fraction", value: float = 0.
     the extent along ``axis``; ``mode="plane"``: all nodes with coordinate
     ``<= value`` (metres) along ``axis``. Raises :class:`BadMessage`."""
     if axis not in ("x", "y", "z"):
-        raise BadMessage(f"fixed-region axis must be x, y or z, got {axis!r}")
+        raise BadMessage(f"fixed-region axis must be x, y or z, got {shown(axis)}")
     c = vertices[:, "xyz".index(axis)]
     if not math.isfinite(value):
         raise BadMessage("the fixed-region value must be a finite number")
@@ -40,7 +40,7 @@ def fixed_region(vertices: np.ndarray, mode: str = "fraction", value: float = 0.
     elif mode == "plane":
         fixed = c <= value
     else:
-        raise BadMessage(f"fixed-region mode must be 'fraction' or 'plane', got {mode!r}")
+        raise BadMessage(f"fixed-region mode must be 'fraction' or 'plane', got {shown(mode)}")
     if not fixed.any():
         raise BadMessage(f"no node lies below the cutting plane ({axis} <= {value:g} m); "
                          f"the mesh spans {axis} = {c.min():.4g} .. {c.max():.4g} m")

@@ -54,6 +54,12 @@ class BadMessage(ValueError):
     """A client message that cannot be used; its text goes back to the client."""
 
 
+def shown(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for echoing client input in an error."""
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
 # --------------------------------------------------------------------------- frames
 
 def pack_frame(counter: int, positions: np.ndarray, force: Sequence[float],
@@ -111,7 +117,7 @@ def _number(msg, key, lo=None, hi=None, required=True):
 def _choice(msg, key, allowed, what):
     v = msg.get(key)
     if v not in allowed:
-        raise BadMessage(f"{what} must be " + " or ".join(f'"{a}"' for a in allowed) + f", got {v!r}")
+        raise BadMessage(f"{what} must be " + " or ".join(f'"{a}"' for a in allowed) + f", got {shown(v)}")
     return v
 
 
@@ -170,4 +176,4 @@ def parse_message(text: str) -> Dict[str, Any]:
         return dict(type=kind)
     if kind in _PARSERS:
         return _PARSERS[kind](msg)
-    raise BadMessage(f"unknown message type {kind[:40]!r}; known: " + ", ".join(MESSAGE_TYPES))
+    raise BadMessage(f"unknown message type {shown(kind, 40)}; known: " + ", ".join(MESSAGE_TYPES))
