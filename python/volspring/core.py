@@ -53,30 +53,57 @@ def _fixed_mask(fixed, n: int):
     return np.ascontiguousarray(f, dtype=bool)
 
 
+_SURFACE_ONLY = ("discretisation", "column", "normal_modulus", "shear_layer")
+
+
 class Model(_core.CoreModel):
     """The immutable model: mesh, estimated masses and stiffnesses, material.
 
-    Model(mesh, material, scheme="B", discretisation="normal", column="through",
-          normal_modulus="young", fixed=None, gravity=(0,0,0), damping_mass=2.0,
-          damping_stiffness=0.002, shear_layer=True)
+    Model(mesh, material, fixed=None, scheme="solid", gravity=(0,0,0),
+          damping_mass=2.0, damping_stiffness=0.002, tet_size=None)
 
-    `fixed` is a bool mask (n,) or per axis (n,3), or node indices. See
-    docs/api.md for every field and unit.
+    The default, ``scheme="solid"``, is linear elasticity on tetrahedra that
+    gmsh fills the closed surface with (docs/model.md §13); the surface's
+    vertices are its first nodes. ``tet_size`` (m) caps the interior
+    element size (default: the mean surface edge). The paper's surface
+    models are ``scheme="A"`` and ``scheme="B"`` (with their options
+    discretisation="normal", column="through", normal_modulus="young",
+    shear_layer=True).
+
+    Every per-node array in and out has one row per *surface* vertex,
+    ``(n_nodes, ...)``, whatever the scheme. ``fixed`` is a bool mask (n,)
+    or per axis (n,3), or node indices. See docs/api.md for every field and
+    unit.
     """
 
-    def __new__(cls, mesh, material, fixed=None, **options):
+    def __new__(cls, mesh, material, fixed=None, scheme="solid", tet_size=None, **options):
         mesh = _as_mesh(mesh)
-        f = _fixed_mask(fixed, mesh.n_vertices)
-        self = super().__new__(
-            cls,
-            np.ascontiguousarray(mesh.vertices, float),
-            np.ascontiguousarray(mesh.faces, np.int64),
-            material,
-            fixed=f,
-            **options,
-        )
+        ns = mesh.n_vertices
+        f = _fixed_mask(fixed, ns)
+        vertices = np.ascontiguousarray(mesh.vertices, float)
+        faces = np.ascontiguousarray(mesh.faces, np.int64)
+        if scheme == "solid":
+            bad = [k for k in _SURFACE_ONLY if k in options]
+            if bad:
+                raise ValueError(f"{', '.join(bad)}: options of the surface schemes 'A' and 'B' only; "
+                                 "the solid model has none of them")
+            if tet_size is not None and not (np.isfinite(tet_size) and tet_size > 0):
+                raise ValueError(f"tet_size = {tet_size!r} m must be a positive length")
+            from .geometry.tetra import tet_mesh_from_surface
+            points, tets = tet_mesh_from_surface(vertices, faces, target_size=tet_size)
+            if f is not None:
+                f = np.vstack([f, np.zeros((len(points) - ns, 3), bool)])
+            self = super().__new__(cls, vertices, faces, material, scheme="solid", fixed=f,
+                                   points=np.ascontiguousarray(points), tets=np.ascontiguousarray(tets, np.int64),
+                                   **options)
+        else:
+            if tet_size is not None:
+                raise ValueError("tet_size applies to scheme='solid' only")
+            self = super().__new__(cls, vertices, faces, material, scheme=scheme, fixed=f, **options)
         self._mesh = mesh
-        self._options = dict(options)
+        self._options = dict(options, scheme=scheme)
+        if tet_size is not None:
+            self._options["tet_size"] = tet_size
         return self
 
     def __init__(self, *args, **kwargs):
@@ -87,8 +114,33 @@ class Model(_core.CoreModel):
         return self._mesh
 
     @property
+    def n_nodes(self) -> int:
+        """Surface vertices: the rows of every per-node array of this API."""
+        return self.n_surface
+
+    @property
+    def n_points(self) -> int:
+        """All nodes of the engine, the surface's first (more in the solid)."""
+        return super().n_nodes
+
+    @property
+    def rest_positions(self) -> np.ndarray:
+        """Rest positions of the surface vertices, (n,3) m."""
+        return super().rest_positions[: self.n_surface]
+
+    @property
+    def points(self) -> np.ndarray:
+        """Rest positions of every node, surface first, (n_points,3) m."""
+        return super().rest_positions
+
+    @property
+    def fixed_dofs(self) -> np.ndarray:
+        """Fixed axes of the surface vertices, bool (n,3)."""
+        return super().fixed_dofs[: self.n_surface]
+
+    @property
     def fixed(self) -> np.ndarray:
-        """Nodes with every axis fixed, bool (n,)."""
+        """Surface vertices with every axis fixed, bool (n,)."""
         return self.fixed_dofs.all(axis=1)
 
     def with_material(self, material, **changes) -> "Model":
@@ -97,23 +149,79 @@ class Model(_core.CoreModel):
         opts.update(changes)
         return Model(self._mesh, material, fixed=self.fixed_dofs, **opts)
 
+    def _all_nodes(self, f: np.ndarray) -> np.ndarray:
+        if self.n_points == self.n_surface:
+            return f
+        out = np.zeros((self.n_points, 3))
+        out[: self.n_surface] = f
+        return out
+
     def solve_static(self, forces, weights="uniform", **kw):
         """Static equilibrium displacement (n,3) m under nodal forces (n,3) N.
 
-        weights: "uniform" (default), "load" (docs/model.md §7.1), or an
-        array (n,) summing to n.
+        weights (Scheme B only): "uniform" (default), "load"
+        (docs/model.md §7.1), or an array (n,) summing to n.
         """
         f = _vectors(forces, self.n_nodes, "forces")
         if isinstance(weights, str):
             if weights == "uniform":
                 w = None
             elif weights == "load":
-                w = self.load_weights(f)
+                w = self.load_weights(f) if self.scheme in ("A", "B") else None
             else:
                 raise ValueError(f'weights = {weights!r}: use "uniform", "load" or an array')
         else:
+            if self.scheme not in ("A", "B"):
+                raise ValueError("bulk weights apply to the surface schemes only")
             w = np.ascontiguousarray(weights, float)
-        return super().solve_static(f, w, **kw)
+        u = super().solve_static(self._all_nodes(f), w, **kw)
+        return u[: self.n_surface]
+
+    def press(self, at=None, depth=0.002, tip_radius=0.008, direction=None, forces=None):
+        """A static press by a rigid sphere (docs/model.md §14).
+
+        The sphere of radius ``tip_radius`` (m) first touches the rest
+        surface at the vertex nearest ``at`` (default: the highest vertex)
+        and is pushed ``depth`` (m) along ``direction`` (default: against the
+        vertex normal). Returns a dict: ``force_N`` (reaction along the
+        press, N, >= 0), ``force`` (3,) N of the tool on the body,
+        ``depth_m``, ``contact_radius_m`` (largest rest distance of a contact
+        node from the first touch), ``at`` (m, on the rest surface),
+        ``displacement`` (n,3) m, ``contact_nodes`` and ``contact_forces`` N.
+        """
+        if not (np.isfinite(depth) and depth >= 0):
+            raise ValueError(f"depth = {depth!r} m must be >= 0")
+        if not (np.isfinite(tip_radius) and tip_radius > 0):
+            raise ValueError(f"tip_radius = {tip_radius!r} m must be positive")
+        X = self.rest_positions
+        free = ~self.fixed
+        if at is None:
+            # The top of the shape: the highest free vertex, the one nearest
+            # the vertical axis through the centroid among equals.
+            z = np.where(free, X[:, 2], -np.inf)
+            top = z >= z.max() - 1e-9 * np.ptp(X, axis=0).max()
+            axis_d = np.linalg.norm(X[:, :2] - X.mean(axis=0)[:2], axis=1)
+            i = int(np.argmin(np.where(top, axis_d, np.inf)))
+        else:
+            at = np.asarray(at, float).reshape(3)
+            if not np.isfinite(at).all():
+                raise ValueError("at must be three finite coordinates, m")
+            d = np.linalg.norm(X - at, axis=1)
+            d[~free] = np.inf
+            i = int(np.argmin(d))
+        normal = np.asarray(self.node_normal[i], float)
+        press_dir = -normal if direction is None else np.asarray(direction, float) / np.linalg.norm(direction)
+        centre = X[i] - press_dir * tip_radius + press_dir * depth
+        f = None if forces is None else self._all_nodes(_vectors(forces, self.n_nodes, "forces"))
+        u, force, nodes, lam = self.press_static(tuple(centre), float(tip_radius), f)
+        force = np.asarray(force)
+        nodes = np.asarray(nodes)
+        contact_radius = float(np.linalg.norm(X[nodes] - X[i], axis=1).max()) if len(nodes) else 0.0
+        return {"force_N": float(force @ press_dir),
+                "force": force, "depth_m": float(depth), "tip_radius_m": float(tip_radius),
+                "contact_radius_m": contact_radius, "at": X[i].copy(), "node": i,
+                "direction": press_dir, "displacement": u[: self.n_surface],
+                "contact_nodes": nodes, "contact_forces": np.asarray(lam)}
 
     def __repr__(self):
         return (f"Model(nodes={self.n_nodes}, scheme={self.scheme!r}, {self.material!r}, "
@@ -125,6 +233,10 @@ class Simulation(_core.CoreSimulation):
 
     Simulation(model, dt=0.01, integrator="implicit"|"symplectic",
                newton_iterations=8, matrix="exact"|"frozen")
+
+    positions, velocities and displacements have one row per surface
+    vertex; ``set_tool(centre, radius)`` places the rigid sphere tool
+    (docs/model.md §14), ``contact_force`` is its force on the body (N).
     """
 
     def __new__(cls, model, dt=0.01, **kw):
@@ -135,11 +247,36 @@ class Simulation(_core.CoreSimulation):
     def __init__(self, *args, **kwargs):
         pass
 
+    def _ns(self):
+        # A Model's API is the surface's; a bare engine model (VMSS) shows all.
+        return self.model.n_surface if isinstance(self.model, Model) else None
+
+    def _all(self, a, what):
+        m = self.model
+        if isinstance(m, Model):
+            return m._all_nodes(_vectors(a, m.n_nodes, what))
+        return _vectors(a, m.n_nodes, what)
+
     def apply_forces(self, forces):
-        super().apply_forces(_vectors(forces, self.model.n_nodes, "forces"))
+        super().apply_forces(self._all(forces, "forces"))
 
     def set_weights(self, weights):
         super().set_weights(np.ascontiguousarray(weights, float))
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Surface positions (n,3), m."""
+        return super().positions[: self._ns()]
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Surface velocities (n,3), m/s."""
+        return super().velocities[: self._ns()]
+
+    @property
+    def displacements(self) -> np.ndarray:
+        """Surface displacements from rest (n,3), m."""
+        return super().displacements[: self._ns()]
 
     @property
     def volume_deviation(self) -> float:

@@ -32,6 +32,42 @@ fn vec3s(a: &PyReadonlyArray2<f64>, what: &str, rows: Option<usize>) -> PyResult
     Ok(out)
 }
 
+/// Index rows (m, k) into 0..n, with the row that is out of range named.
+fn index_rows(a: &PyReadonlyArray2<i64>, what: &str, k: usize, n: usize) -> PyResult<Vec<Vec<usize>>> {
+    if a.shape()[1] != k {
+        return Err(PyValueError::new_err(format!("{what} must have shape (m, {k}), got {:?}", a.shape())));
+    }
+    a.as_array()
+        .rows()
+        .into_iter()
+        .enumerate()
+        .map(|(row, r)| {
+            r.iter()
+                .map(|&i| {
+                    if i < 0 || i as usize >= n {
+                        Err(PyValueError::new_err(format!("{what} row {row} refers to point {i}, outside 0..{n}")))
+                    } else {
+                        Ok(i as usize)
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Per-node fixed axes (n, 3) bool, or nothing fixed.
+fn fixed_rows(fixed: Option<PyReadonlyArray2<bool>>, n: usize) -> PyResult<Vec<[bool; 3]>> {
+    match fixed {
+        None => Ok(Vec::new()),
+        Some(f) => {
+            if f.shape() != [n, 3] {
+                return Err(PyValueError::new_err(format!("fixed must have shape ({n}, 3), got {:?}", f.shape())));
+            }
+            Ok(f.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
+        }
+    }
+}
+
 fn to_array<'py>(py: Python<'py>, v: &[Vec3]) -> Bound<'py, PyArray2<f64>> {
     let mut a = Array2::<f64>::zeros((v.len(), 3));
     for (i, p) in v.iter().enumerate() {
@@ -112,7 +148,7 @@ impl PyModel {
     #[new]
     #[pyo3(signature = (vertices, triangles, material, scheme="B", discretisation="normal", column="through",
                         normal_modulus="young", fixed=None, gravity=(0.0, 0.0, 0.0), damping_mass=2.0,
-                        damping_stiffness=0.002, shear_layer=true))]
+                        damping_stiffness=0.002, shear_layer=true, points=None, tets=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         vertices: PyReadonlyArray2<f64>,
@@ -127,7 +163,19 @@ impl PyModel {
         damping_mass: f64,
         damping_stiffness: f64,
         shear_layer: bool,
+        points: Option<PyReadonlyArray2<f64>>,
+        tets: Option<PyReadonlyArray2<i64>>,
     ) -> PyResult<Self> {
+        if scheme == "solid" {
+            // §13: the surface's vertices are the first points of the tet mesh.
+            let (Some(points), Some(tets)) = (points, tets) else {
+                return Err(PyValueError::new_err(
+                    "scheme 'solid' needs the tetrahedral mesh: points (N,3) and tets (T,4) (volspring.Model builds them)",
+                ));
+            };
+            let ns = vertices.shape()[0];
+            return PyModel::solid(points, tets, triangles, ns, material, fixed, gravity, damping_mass, damping_stiffness);
+        }
         let v = vec3s(&vertices, "vertices", None)?;
         let ts = triangles.shape();
         if ts[1] != 3 {
@@ -198,6 +246,7 @@ impl PyModel {
             vs::Scheme::A => "A",
             vs::Scheme::B => "B",
             vs::Scheme::Vmss => "vmss",
+            vs::Scheme::Solid => "solid",
         }
     }
     #[getter]
@@ -344,6 +393,82 @@ impl PyModel {
         Ok(PyModel { inner: std::sync::Arc::new(model) })
     }
 
+    /// The default solid model (docs/model.md §13): linear tetrahedra over
+    /// `points` (N,3) m, `tets` (T,4), whose first `n_surface` points carry
+    /// the outward `surface` triangles (m,3).
+    #[staticmethod]
+    #[pyo3(signature = (points, tets, surface, n_surface, material, fixed=None, gravity=(0.0, 0.0, 0.0),
+                        damping_mass=2.0, damping_stiffness=0.002))]
+    #[allow(clippy::too_many_arguments)]
+    fn solid(
+        points: PyReadonlyArray2<f64>,
+        tets: PyReadonlyArray2<i64>,
+        surface: PyReadonlyArray2<i64>,
+        n_surface: usize,
+        material: PyMaterial,
+        fixed: Option<PyReadonlyArray2<bool>>,
+        gravity: (f64, f64, f64),
+        damping_mass: f64,
+        damping_stiffness: f64,
+    ) -> PyResult<Self> {
+        let p = vec3s(&points, "points", None)?;
+        let n = p.len();
+        let t: Vec<[usize; 4]> = index_rows(&tets, "tets", 4, n)?.into_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
+        let s: Vec<[usize; 3]> = index_rows(&surface, "surface", 3, n)?.into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+        let options = vs::ModelOptions {
+            gravity: Vec3::new(gravity.0, gravity.1, gravity.2),
+            damping_mass,
+            damping_stiffness,
+            fixed: fixed_rows(fixed, n)?,
+            ..Default::default()
+        };
+        let model = vs::Model::solid(p, t, s, n_surface, material.inner, options).map_err(to_py)?;
+        Ok(PyModel { inner: std::sync::Arc::new(model) })
+    }
+
+    /// Nodes `0..n_surface` are the surface's (all nodes in Schemes A/B).
+    #[getter]
+    fn n_surface(&self) -> usize {
+        self.inner.n_surface
+    }
+
+    /// A static press by a rigid sphere (docs/model.md §14): centre (3,) m,
+    /// radius m, optional extra nodal `forces` (n,3) N. Returns
+    /// (displacement (n,3) m, force of the tool on the body (3,) N,
+    /// contact nodes (k,), their normal forces (k,) N).
+    #[pyo3(signature = (centre, radius, forces=None, max_iterations=50, tolerance=1e-10))]
+    #[allow(clippy::type_complexity)]
+    fn press_static<'py>(
+        &self,
+        py: Python<'py>,
+        centre: (f64, f64, f64),
+        radius: f64,
+        forces: Option<PyReadonlyArray2<f64>>,
+        max_iterations: usize,
+        tolerance: f64,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, (f64, f64, f64), Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>)> {
+        let model = &self.inner;
+        let f = match forces {
+            Some(f) => Some(vec3s(&f, "forces", Some(model.n_nodes()))?),
+            None => None,
+        };
+        let tool = vs::SphereTool { centre: Vec3::new(centre.0, centre.1, centre.2), radius };
+        let (u, force, nodes, lam) = py
+            .detach(|| -> vs::Result<_> {
+                let mut st = vs::State::new(model)?;
+                if let Some(f) = f {
+                    st.set_external_force(&f)?;
+                }
+                st.set_tool(Some(tool))?;
+                vs::solve_static(model, &mut st, max_iterations, tolerance)?;
+                let c = &st.contact;
+                Ok((st.displacements(model), c.force, c.nodes.clone(), c.node_force.clone()))
+            })
+            .map_err(to_py)?;
+        let nodes: Vec<i64> = nodes.into_iter().map(|i| i as i64).collect();
+        Ok((to_array(py, &u), (force.x, force.y, force.z), nodes.into_pyarray(py), lam.into_pyarray(py)))
+    }
+
     /// Runtime bulk weights (n,) for `force` (3,) N at `point` (3,) m with radius `radius` m
     /// and locality in [0, 1] (§7.2-7.3).
     #[pyo3(signature = (point, force, radius, locality=1.0))]
@@ -476,6 +601,29 @@ impl PySimulation {
     /// Sets the bulk weights (n,), which must sum to n.
     fn set_weights(&mut self, weights: PyReadonlyArray1<f64>) -> PyResult<()> {
         self.state.set_weights(weights.as_slice()?).map_err(to_py)
+    }
+
+    /// Places the rigid sphere tool (centre (3,) m, radius m; docs/model.md
+    /// §14), or removes it with `centre=None`.
+    #[pyo3(signature = (centre, radius=0.008))]
+    fn set_tool(&mut self, centre: Option<(f64, f64, f64)>, radius: f64) -> PyResult<()> {
+        let tool = centre.map(|c| vs::SphereTool { centre: Vec3::new(c.0, c.1, c.2), radius });
+        self.state.set_tool(tool).map_err(to_py)
+    }
+
+    /// Force of the tool on the body after the last step, (3,) N.
+    #[getter]
+    fn contact_force(&self) -> (f64, f64, f64) {
+        let f = self.state.contact.force;
+        (f.x, f.y, f.z)
+    }
+
+    /// Contact nodes of the last step (k,) and their normal forces (k,) N.
+    #[getter]
+    fn contact_nodes<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>) {
+        let c = &self.state.contact;
+        let nodes: Vec<i64> = c.nodes.iter().map(|&i| i as i64).collect();
+        (nodes.into_pyarray(py), c.node_force.clone().into_pyarray(py))
     }
 
     /// Advances `steps` time steps; returns the time reached, s.
