@@ -8,10 +8,15 @@ class Realtime(_core.CoreRealtime):
     """Steps `model` on a Rust thread at `rate_hz` (default 1 kHz).
 
     Realtime(model, rate_hz=1000.0, radius=0.02, weights="runtime",
-             coupling_stiffness=200.0, coupling_damping=0.5, tip_radius=0.006,
-             solver="direct-single", locality=1.0)
+             coupling_stiffness=200.0, coupling_damping=0.5, tip_radius=0.008,
+             solver="direct-single", locality=1.0, tool="sphere")
 
-    set_device(position) presses the virtual probe (m); release() lifts it;
+    The default tool is a rigid sphere of radius `tip_radius` (a fingertip,
+    8 mm) whose centre is the device point, in implicit contact with the
+    surface (docs/model.md §14): the force is the tissue's. tool="patch" is
+    the older spring-coupled patch probe (§9).
+
+    set_device(position) moves the tool (m); release() lifts it;
     positions(), feedback_force() (N), contact_point(), stats() read the
     newest step without blocking; stop() ends the loop and returns the
     final (positions, velocities).
@@ -25,6 +30,12 @@ class Realtime(_core.CoreRealtime):
 
     def __init__(self, *args, **kwargs):
         pass
+
+    def positions(self):
+        """Surface positions of the newest step, float32 (n,3), m."""
+        p = super().positions()
+        ns = getattr(self.model, "n_surface", len(p))
+        return p[:ns]
 
     def stop(self):
         out = super().stop()

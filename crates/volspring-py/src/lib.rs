@@ -611,6 +611,12 @@ impl PySimulation {
         self.state.set_tool(tool).map_err(to_py)
     }
 
+    /// Non-zeros of the system's Cholesky factor (what each solve streams).
+    #[getter]
+    fn factor_nnz(&self) -> usize {
+        self.state.factor_nnz()
+    }
+
     /// Force of the tool on the body after the last step, (3,) N.
     #[getter]
     fn contact_force(&self) -> (f64, f64, f64) {
@@ -749,7 +755,7 @@ impl PyRealtime {
 impl PyRealtime {
     #[new]
     #[pyo3(signature = (model, rate_hz=1000.0, radius=0.02, weights="runtime", coupling_stiffness=200.0,
-                        coupling_damping=0.5, tip_radius=0.006, solver="direct-single", locality=1.0))]
+                        coupling_damping=0.5, tip_radius=0.008, solver="direct-single", locality=1.0, tool="sphere"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -762,7 +768,13 @@ impl PyRealtime {
         tip_radius: f64,
         solver: &str,
         locality: f64,
+        tool: &str,
     ) -> PyResult<Self> {
+        let kind = parse(
+            "tool",
+            tool,
+            &[("sphere", vs::interaction::ProbeKind::Sphere), ("patch", vs::interaction::ProbeKind::Patch)],
+        )?;
         if !(0.0..=1.0).contains(&locality) {
             return Err(PyValueError::new_err(format!("locality = {locality} must lie in [0, 1]")));
         }
@@ -783,7 +795,7 @@ impl PyRealtime {
         )?;
         let config = vs::realtime::RealtimeConfig {
             rate_hz,
-            probe: vs::interaction::Probe { stiffness: coupling_stiffness, damping: coupling_damping, tip_radius },
+            probe: vs::interaction::Probe { kind, stiffness: coupling_stiffness, damping: coupling_damping, tip_radius },
             weights,
             radius,
             settings,

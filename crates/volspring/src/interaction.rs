@@ -68,21 +68,33 @@ pub fn runtime_weights(model: &Model, point: &Vec3, force: &Vec3, radius: f64, l
     out.iter_mut().for_each(|w| *w = (1.0 - beta) + beta * *w);
 }
 
-/// A virtual haptic probe: a spring-damper between the device and a contact
-/// patch on the surface (§9).
+/// What the device holds (§9, §14).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProbeKind {
+    /// A rigid sphere of radius `tip_radius` centred at the device point, in
+    /// implicit contact with the surface (§14): the felt force is the
+    /// tissue's. The default.
+    Sphere,
+    /// The older patch probe: a spring-damper between the device and the
+    /// nodes within `tip_radius` of the first touch (§9).
+    Patch,
+}
+
+/// A virtual haptic probe (§9, §14).
 #[derive(Clone, Copy, Debug)]
 pub struct Probe {
-    /// Coupling stiffness `k_c`, N/m (clamped to the explicit limit, §9).
+    pub kind: ProbeKind,
+    /// Coupling stiffness `k_c` of the patch probe, N/m (clamped to the explicit limit, §9).
     pub stiffness: f64,
-    /// Coupling damping `b_c`, N·s/m.
+    /// Coupling damping `b_c` of the patch probe, N·s/m.
     pub damping: f64,
-    /// Nodes within this rest distance of the picked node share the force, m.
+    /// The sphere's radius, or the patch's rest radius, m (a fingertip: 8 mm).
     pub tip_radius: f64,
 }
 
 impl Default for Probe {
     fn default() -> Self {
-        Probe { stiffness: 200.0, damping: 0.5, tip_radius: 0.006 }
+        Probe { kind: ProbeKind::Sphere, stiffness: 200.0, damping: 0.5, tip_radius: 0.008 }
     }
 }
 
@@ -116,8 +128,34 @@ impl ProbeState {
         self.last = None;
     }
 
+    /// Lifts the tool off a state (after a reset).
+    pub fn release_from(&mut self, state: &mut crate::State) {
+        self.release();
+        let _ = state.set_tool(None);
+    }
+
     pub fn contact_nodes(&self) -> &[usize] {
         &self.nodes
+    }
+
+    /// The force on the device after the step that followed `update`, N:
+    /// the sphere's reaction from the contact solve (§14), or the patch
+    /// coupling's from `update` itself.
+    pub fn feedback(&mut self, model: &Model, state: &crate::State, from_update: Vec3) -> Vec3 {
+        if self.probe.kind == ProbeKind::Patch {
+            return from_update;
+        }
+        let c = &state.contact;
+        self.nodes.clear();
+        self.nodes.extend_from_slice(&c.nodes);
+        self.last = if c.nodes.is_empty() {
+            None
+        } else {
+            let rest = model.rest_positions();
+            let centre = c.nodes.iter().map(|&i| rest[i]).sum::<Vec3>() / c.nodes.len() as f64;
+            Some((centre, c.force))
+        };
+        -c.force
     }
 
     /// The contact patch centre at rest (where §7.2 measures distances from)
@@ -137,6 +175,14 @@ impl ProbeState {
     /// size `dt` and returns the force on the device, N. The coupling is
     /// unilateral: it presses, it never pulls the surface out.
     pub fn update(&mut self, model: &Model, state: &mut crate::State, device: Option<Vec3>, dt: f64) -> Vec3 {
+        if self.probe.kind == ProbeKind::Sphere {
+            // The step solves the contact (§14); `feedback` reads it.
+            state.contact.tool = device.map(|p| crate::contact::SphereTool { centre: p, radius: self.probe.tip_radius });
+            if device.is_none() {
+                let _ = state.set_tool(None);
+            }
+            return Vec3::zeros();
+        }
         for &i in &self.nodes {
             state.external_force[i] = Vec3::zeros();
         }

@@ -114,9 +114,25 @@ impl Realtime {
             Some(s) => s,
             None => State::new(&model)?,
         };
+        let mut config = config;
         let dt = 1.0 / config.rate_hz;
         // Factor the frozen matrix before the clock starts.
         step_implicit(&model, &mut state, dt, &config.settings)?;
+        // §10: a step that costs more than the period would make simulated
+        // time crawl behind wall time (a 100 ms step at dt = 1 ms runs the
+        // tissue 100x slow). Measure the step; if it does not fit, the loop
+        // runs at the rate it can hold (with margin), and says so in its rate.
+        let mut costs = [0.0f64; 3];
+        for c in costs.iter_mut() {
+            let t0 = Instant::now();
+            step_implicit(&model, &mut state, dt, &config.settings)?;
+            *c = t0.elapsed().as_secs_f64();
+        }
+        costs.sort_unstable_by(f64::total_cmp);
+        if costs[1] > 0.8 * dt {
+            config.rate_hz = 1.0 / (1.25 * costs[1]);
+            step_implicit(&model, &mut state, 1.0 / config.rate_hz, &config.settings)?;
+        }
         state.reset(&model);
         let frame0 = Frame {
             step: 0,
@@ -219,10 +235,10 @@ fn run(
         if inp.reset_generation != reset_seen {
             reset_seen = inp.reset_generation;
             state.reset(&model);
-            probe.release();
+            probe.release_from(&mut state);
         }
         // §9: the virtual coupling sets the contact force for this step.
-        let feedback = probe.update(&model, &mut state, inp.device, dt);
+        let from_update = probe.update(&model, &mut state, inp.device, dt);
         match (inp.weights, probe.contact_force()) {
             (WeightsMode::Runtime, Some((point, force))) if force.norm() > 0.0 => {
                 // Recompute (and re-solve the cached rank-one) only when the
@@ -257,6 +273,7 @@ fn run(
                 state.reset(&model);
             }
         }
+        let feedback = probe.feedback(&model, &state, from_update);
         let elapsed = t0.elapsed().as_secs_f64();
         durations[stats.steps as usize % WINDOW] = elapsed;
         filled = (filled + 1).min(WINDOW);

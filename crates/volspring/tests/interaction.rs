@@ -55,7 +55,7 @@ fn runtime_weights_sum_to_n_vanish_beyond_radius_and_spare_pressed_nodes() {
 fn virtual_coupling_follows_the_spring_damper_law() {
     let model = cube_model();
     let mut state = State::new(&model).unwrap();
-    let probe = Probe { stiffness: 50.0, damping: 0.1, tip_radius: 0.0 };
+    let probe = Probe { kind: volspring::interaction::ProbeKind::Patch, stiffness: 50.0, damping: 0.1, tip_radius: 0.0 };
     let mut ps = probe.clone_state();
     let top = (0..model.n_nodes())
         .find(|&i| {
@@ -91,7 +91,8 @@ fn loop_runs_stops_cleanly_and_never_tears_a_frame() {
     let config = RealtimeConfig { rate_hz: 500.0, ..Default::default() };
     let mut rt = Realtime::start(model.clone(), None, config).unwrap();
     let top = model.rest_positions().iter().position(|x| x.z > 0.0499 && x.x.abs() < 1e-9 && x.y.abs() < 1e-9).unwrap();
-    let device = model.rest_positions()[top] - Vec3::new(0.0, 0.0, 0.005);
+    // The device holds the centre of the default sphere tool: 5 mm deep.
+    let device = model.rest_positions()[top] + Vec3::new(0.0, 0.0, config.probe.tip_radius - 0.005);
     rt.send(DeviceInput { device: Some(device), weights: WeightsMode::Runtime, radius: 0.03, locality: 0.3, reset_generation: 0 });
     let mut last_step = 0;
     for _ in 0..40 {

@@ -38,8 +38,9 @@ def _model(args):
     from ..core import Material, Model
     mesh, fixed = _shape(args)
     gravity = (0.0, 0.0, -9.81) if getattr(args, "gravity", False) else (0.0, 0.0, 0.0)
+    surface = {"discretisation": args.discretisation} if args.scheme in ("A", "B") else {}
     return Model(mesh, Material(E=args.E, nu=args.nu, mass=args.mass, skin=args.skin), scheme=args.scheme,
-                 discretisation=args.discretisation, fixed=fixed, gravity=gravity)
+                 fixed=fixed, gravity=gravity, **surface)
 
 
 def _add_model_args(p, shape_default="cube"):
@@ -51,7 +52,8 @@ def _add_model_args(p, shape_default="cube"):
     p.add_argument("--nu", type=float, default=0.3, help="Poisson's ratio, < 0.5")
     p.add_argument("--mass", type=float, default=0.1, help="total mass, kg")
     p.add_argument("--skin", type=float, default=0.0, help="skin stiffness E_s*h_s, N/m")
-    p.add_argument("--scheme", default="B", choices=["A", "B"])
+    p.add_argument("--scheme", default="solid", choices=["solid", "A", "B"],
+                   help="solid (default): tetrahedra under the surface; A, B: the paper's surface models")
     p.add_argument("--discretisation", default="normal", choices=["normal", "radial"])
     p.add_argument("--fix-below", type=float, default=0.02,
                    help="for mesh files: fix nodes in the lowest fraction of the height")
@@ -161,6 +163,81 @@ def cmd_bench(args):
     return 0
 
 
+def _vector(text, what):
+    try:
+        v = np.array([float(c) for c in text.split(",")])
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise ValueError(f"{what} = {text!r}: give three numbers in metres, e.g. 0,0,0.05")
+    return v
+
+
+def _press_shape(args):
+    """The surface and its fixed predicate (of positions) for `press`."""
+    from ..geometry import load, shapes
+    if args.mesh:
+        mesh = load(args.mesh)
+        z0 = mesh.vertices[:, 2].min()
+        zf = args.fix_below if args.fix_below is not None else z0 + 0.02 * np.ptp(mesh.vertices[:, 2])
+        return mesh, (lambda v, zf=zf: v[:, 2] <= zf)
+    name = args.shape
+    if name == "block":
+        mesh = shapes.box(20, 20, 10, size=(0.2, 0.2, 0.1))
+    elif name == "cube":
+        mesh = shapes.cube(n=10, size=0.1)
+    elif name == "sphere":
+        mesh = shapes.icosphere(subdivisions=3, radius=0.05)
+        return mesh, (lambda v: v[:, 2] < -0.9 * 0.05)
+    elif name == "breast":
+        mesh = shapes.breast()
+        return mesh, (lambda v: np.abs(v[:, 2] - mesh.vertices[:, 2].min()) < 1e-9)
+    else:
+        raise ValueError(f"--shape {name!r}: use breast, cube, sphere or block, or --mesh FILE")
+    z0 = mesh.vertices[:, 2].min()
+    return mesh, (lambda v, z0=z0: v[:, 2] < z0 + 1e-9)
+
+
+def cmd_press(args):
+    from ..core import Material, Model
+    from ..geometry.press_mesh import press_mesh
+    mesh, fixed_at = _press_shape(args)
+    if not (np.isfinite(args.depth) and args.depth > 0):
+        raise ValueError(f"--depth {args.depth}: the press depth must be a positive length in metres")
+    if not (np.isfinite(args.tip_radius) and args.tip_radius > 0):
+        raise ValueError(f"--tip-radius {args.tip_radius}: must be a positive length in metres")
+    material = Material(E=args.E, nu=args.nu, mass=args.mass)
+    # Where the tool lands on the coarse surface decides where to refine.
+    v = mesh.vertices
+    if args.at is None:
+        z = v[:, 2]
+        top = z >= z.max() - 1e-9 * np.ptp(v, axis=0).max()
+        i = int(np.argmin(np.where(top, np.linalg.norm(v[:, :2] - v.mean(axis=0)[:2], axis=1), np.inf)))
+        at = v[i]
+    else:
+        at = v[int(np.argmin(np.linalg.norm(v - _vector(args.at, "--at"), axis=1)))]
+    fine = mesh if args.no_refine else press_mesh(mesh, at, args.tip_radius, args.depth)
+    fixed = fixed_at(fine.vertices)
+    if fixed.all() or not fixed.any():
+        raise ValueError("the fixed region holds " + ("every" if fixed.any() else "no") +
+                         " node: set --fix-below to a height inside the shape")
+    t0 = time.perf_counter()
+    model = Model(fine, material, fixed=fixed)
+    r = model.press(at=at, depth=args.depth, tip_radius=args.tip_radius)
+    out = {"force_N": r["force_N"], "depth_m": r["depth_m"], "contact_radius_m": r["contact_radius_m"],
+           "at": [float(c) for c in r["at"]], "tip_radius_m": args.tip_radius, "E": args.E, "nu": args.nu,
+           "surface_nodes": model.n_nodes, "nodes": model.n_points, "contact_nodes": int(len(r["contact_nodes"])),
+           "seconds": round(time.perf_counter() - t0, 3)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"press {args.depth * 1e3:.2f} mm with a {args.tip_radius * 1e3:.1f} mm sphere at "
+              f"({out['at'][0]:.4f}, {out['at'][1]:.4f}, {out['at'][2]:.4f}) m: force {out['force_N']:.5g} N, "
+              f"contact radius {out['contact_radius_m'] * 1e3:.2f} mm, {out['contact_nodes']} nodes in contact "
+              f"({model.n_nodes} surface nodes, {model.n_points} in all)")
+    return 0
+
+
 def cmd_demo(args):
     from .server import serve
     return serve(model=args.model, host=args.host, port=args.port, open_browser=not args.no_browser,
@@ -213,6 +290,20 @@ def main(argv=None) -> int:
     q.add_argument("--quick", action="store_true")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_bench)
+    q = sub.add_parser("press", help="static indentation by a rigid sphere (the fingertip tool)")
+    q.add_argument("--shape", default="breast", help="breast | cube | sphere | block (0.2 x 0.2 x 0.1 m)")
+    q.add_argument("--mesh", default=None, help="a mesh file (OBJ, STL, PLY, OFF) instead of --shape")
+    q.add_argument("--fix-below", type=float, default=None, metavar="Z",
+                   help="with --mesh: fix the nodes at or below height Z, m (default: the lowest 2%%)")
+    q.add_argument("--E", type=float, default=3000.0, help="Young's modulus, Pa")
+    q.add_argument("--nu", type=float, default=0.45, help="Poisson's ratio, < 0.5")
+    q.add_argument("--mass", type=float, default=0.1, help="total mass, kg")
+    q.add_argument("--at", default=None, metavar="X,Y,Z", help="where to press, m (default: the top)")
+    q.add_argument("--depth", type=float, default=0.005, help="press depth, m")
+    q.add_argument("--tip-radius", type=float, default=0.008, help="sphere radius, m")
+    q.add_argument("--no-refine", action="store_true", help="do not refine the surface under the tool")
+    q.add_argument("--json", action="store_true", help="print one JSON line")
+    q.set_defaults(func=cmd_press)
     q = sub.add_parser("demo", help="palpate a model in the browser")
     q.add_argument("--model", default="breast", help="breast | cube | sphere | a mesh file")
     q.add_argument("--host", default="127.0.0.1")
