@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 
-from .host import DEFAULTS, SimulationHost, builtin_model, fixed_region
+from .host import DEFAULTS, SimulationHost, builtin_model, fixed_region, retire
 from .protocol import MAX_MESSAGE_BYTES, BadMessage, parse_message, shown
 
 __all__ = ["create_app", "serve", "free_port", "ServerThread", "WEB_DIR", "viewer_dir", "MAX_UPLOAD_BYTES",
@@ -340,7 +340,7 @@ class _Demo:
             self.everyone(self.sim.topology())
             self.everyone(self.sim.state())
             if old is not None:
-                await asyncio.to_thread(old.stop)
+                await asyncio.to_thread(retire, old)
 
     async def rebuild(self, client, **changes):
         try:

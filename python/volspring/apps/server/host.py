@@ -13,7 +13,7 @@ import numpy as np
 
 from .protocol import BadMessage, pack_frame, shown
 
-__all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fixed_region"]
+__all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fixed_region", "retire"]
 
 #: Built-in model names (anything else is read as a mesh file path).
 MODELS = ("breast", "cube", "sphere")
@@ -65,6 +65,21 @@ def builtin_model(vs, name: str):
     p = Path(name)
     mesh = vs.load(p)
     return mesh, fixed_region(mesh.vertices, "fraction", 0.1), p.name
+
+
+def retire(rt) -> None:
+    """Stop a replaced loop and hand the freed model memory back to the
+    system (glibc keeps freed arenas otherwise: the server's RSS crept up
+    by some 60 MB over 36 model changes of the breast; with this it stays
+    within about 15 MB of the start)."""
+    rt.stop()
+    try:
+        import ctypes
+        import sys
+        if sys.platform.startswith("linux"):
+            ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to do
+        pass
 
 
 class Built:
