@@ -38,8 +38,9 @@ def shape(request):
 # construction, masses, the documented fields
 # ---------------------------------------------------------------------------
 def test_model_fields_and_masses(shape):
+    # The paper's surface model (Scheme B) and its per-node estimates.
     name, mesh, fixed = shape
-    model = vs.Model(mesh, MAT, fixed=fixed)
+    model = vs.Model(mesh, MAT, fixed=fixed, scheme="B")
     n = mesh.n_vertices
     assert model.n_nodes == n
     assert model.node_mass.shape == (n,)
@@ -55,6 +56,36 @@ def test_model_fields_and_masses(shape):
     assert np.allclose(model.k_bulk / model.k_normal, MAT.bulk_modulus / MAT.E)
     if fixed is not None:
         assert np.array_equal(model.fixed, fixed)
+
+
+def test_solid_model_fields_and_masses(shape):
+    # The default (docs/model.md §13): the surface's vertices first, then
+    # the interior; masses per point sum to M; the volume is the surface's.
+    name, mesh, fixed = shape
+    model = vs.Model(mesh, MAT, fixed=fixed)
+    n = mesh.n_vertices
+    assert model.scheme == "solid" and model.n_nodes == n and model.n_points > n
+    assert np.array_equal(model.points[:n], mesh.vertices)
+    assert model.node_mass.shape == (model.n_points,) and np.all(model.node_mass > 0)
+    assert model.node_mass.sum() == pytest.approx(MAT.mass, rel=1e-12)
+    assert model.node_area.shape == (n,) and model.node_area.sum() == pytest.approx(mesh.area, rel=1e-12)
+    assert model.rest_volume == pytest.approx(mesh.volume, rel=1e-12)
+    if fixed is not None:
+        assert np.array_equal(model.fixed, fixed)
+
+
+def test_a_free_solid_has_no_static_solve_but_moves():
+    mesh, _ = SHAPES["icosphere"]
+    model = vs.Model(mesh, MAT)
+    with pytest.raises(ValueError, match="fixed"):
+        model.solve_static(np.zeros((model.n_nodes, 3)))
+    sim = vs.Simulation(model, dt=0.01)
+    f = np.zeros((model.n_nodes, 3))
+    f[:, 2] = 1e-3 / model.n_nodes
+    sim.apply_forces(f)
+    sim.step(10)
+    # A free body under a net force accelerates as a whole: its centre moves up.
+    assert sim.displacements[:, 2].mean() > 0
 
 
 @pytest.mark.parametrize("mass", [0.01, 0.1, 2.5])
@@ -73,7 +104,9 @@ def test_material_derived_moduli():
 
 def test_static_solve_and_simulation_run_on_every_shape(shape):
     name, mesh, fixed = shape
-    model = vs.Model(mesh, MAT, fixed=fixed)
+    # The grounded surface model holds a body with no fixed node; the solid
+    # needs a support (see test_a_free_solid_has_no_static_solve_but_moves).
+    model = vs.Model(mesh, MAT, fixed=fixed, scheme="B" if fixed is None else "solid")
     n = mesh.n_vertices
     # a small outward-normal push on the highest free node
     free = np.ones(n, bool) if fixed is None else ~fixed
@@ -197,9 +230,11 @@ def test_static_solve_equals_settled_implicit_dynamics():
     u = model.solve_static(f)
     sim = vs.Simulation(model, dt=0.01)
     sim.apply_forces(f)
-    sim.step(100)
+    # Mass damping alpha = 20/s takes the kinetic energy down by e^-(alpha t):
+    # e^-40 after 2 s, far below the bound below.
+    sim.step(200)
     err = np.abs(sim.displacements - u).max() / np.abs(u).max()
-    assert err < 1e-3, err  # measured: 4e-4 after 0.4 s, 1e-9 after 1 s
+    assert err < 1e-3, err
     assert sim.kinetic_energy < 1e-12 * (np.abs(f).sum() * np.abs(u).max())
 
 

@@ -101,9 +101,22 @@ def test_nu_under_a_point_load_softens_through_the_shear_modulus(cube):
     little volume."""
     c = cube[3]
     f = point_load(cube)
-    u = [model(cube, nu=nu).solve_static(f)[c, 2] for nu in (0.3, 0.45, 0.49)]
+    u = [model(cube, nu=nu, scheme="B").solve_static(f)[c, 2] for nu in (0.3, 0.45, 0.49)]
     # measured: -34.4, -36.7, -37.3 um
     assert abs(u[0]) < abs(u[1]) < abs(u[2])
+
+
+def test_the_solid_has_the_continuums_nu_trend_under_a_patch(cube):
+    """The default solid: a local press has the compliance of a continuum,
+    about (1 - nu^2)/E (Boussinesq), so a higher nu is *stiffer*: from
+    nu = 0.45 to 0.3 the displacement grows by (1-0.09)/(1-0.2025) = 1.14
+    on a half-space (the wrong sign was Scheme B's, above)."""
+    c = cube[3]
+    f = patch_load(cube)
+    u = {nu: model(cube, nu=nu).solve_static(f)[c, 2] for nu in (0.3, 0.45, 0.49)}
+    assert abs(u[0.3]) > abs(u[0.45]) > abs(u[0.49])
+    ratio = u[0.3] / u[0.45]
+    assert 1.14 / 1.15 < ratio < 1.14 * 1.15, ratio
 
 
 def test_scheme_A_has_no_volume_term(cube):

@@ -106,11 +106,12 @@ def test_topology_then_frames_of_the_right_size(srv):
         assert c.text("state", timeout=5)["n"] == n
 
 
-def press(c, topo, depth=0.01):
-    """Press the top centre of the cube ``depth`` metres down; returns the frame."""
+def press(c, topo, depth=0.01, tip_radius=0.008):
+    """Press the top centre of the cube ``depth`` metres down with the
+    sphere tool (the probe position is its centre); returns the frame."""
     rest = np.array(topo["rest"]).reshape(-1, 3)
     top = rest[:, 2].max()
-    target = np.array([0.0, 0.0, top])
+    target = np.array([0.0, 0.0, top + tip_radius])
     c.send({"type": "probe", "position": target.tolist()})
     time.sleep(0.05)
     for k in range(1, 11):  # push in gradually, as a hand would

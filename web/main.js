@@ -310,8 +310,13 @@ function onPointerUp(ev) {
   send({ type: 'release' });
 }
 
-function sendProbe(p) {
+// The device is the centre of the fingertip sphere (docs/model.md §14): the
+// point under the cursor is its tip, so the centre sits one radius behind it.
+function sendProbe(tip) {
+  const r = (hook.state && hook.state.tip_radius) || 0.008;
+  const p = drag ? tip.clone().addScaledVector(drag.inward, -r) : tip.clone();
   probeDot.position.copy(p);
+  probeDot.scale.setScalar(r / 0.0025);
   probeDot.visible = true;
   hook.device = [p.x, p.y, p.z];
   send({ type: 'probe', position: [p.x, p.y, p.z] });
@@ -351,7 +356,7 @@ E.addEventListener('change', () => send({ type: 'material', E: Math.round(10 ** 
 NU.addEventListener('change', () => send({ type: 'material', nu: parseFloat(NU.value) }));
 MASS.addEventListener('change', () => send({ type: 'material', mass: parseFloat(MASS.value) }));
 RADIUS.addEventListener('change', () => send({ type: 'radius', r: parseFloat(RADIUS.value) / 1000 }));
-for (const id of ['c-schemeA', 'c-schemeB']) {
+for (const id of ['c-schemesolid', 'c-schemeA', 'c-schemeB']) {
   $(id).addEventListener('change', (e) => send({ type: 'scheme', scheme: e.target.value }));
 }
 $('c-weights').addEventListener('change', (e) => send({ type: 'weights', mode: e.target.value }));

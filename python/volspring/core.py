@@ -89,7 +89,10 @@ class Model(_core.CoreModel):
                                  "the solid model has none of them")
             if tet_size is not None and not (np.isfinite(tet_size) and tet_size > 0):
                 raise ValueError(f"tet_size = {tet_size!r} m must be a positive length")
+            from .geometry.mesh import check
             from .geometry.tetra import tet_mesh_from_surface
+            # Name what is wrong with the surface before gmsh tries to fill it.
+            check(mesh)
             points, tets = tet_mesh_from_surface(vertices, faces, target_size=tet_size)
             if f is not None:
                 f = np.vstack([f, np.zeros((len(points) - ns, 3), bool)])
@@ -129,6 +132,21 @@ class Model(_core.CoreModel):
         return super().rest_positions[: self.n_surface]
 
     @property
+    def node_area(self) -> np.ndarray:
+        """Node area A_i of the surface vertices (docs/model.md §1), (n,) m²."""
+        return super().node_area[: self.n_surface]
+
+    @property
+    def node_normal(self) -> np.ndarray:
+        """Area-weighted unit normal of the surface vertices at rest, (n,3)."""
+        return super().node_normal[: self.n_surface]
+
+    def _require_support(self, what):
+        if self.scheme == "solid" and not super().fixed_dofs.any():
+            raise ValueError(f"{what}: the solid model has no fixed node, and a free body has no static "
+                             "equilibrium under a load; pass fixed=... (e.g. the nodes on the chest wall)")
+
+    @property
     def points(self) -> np.ndarray:
         """Rest positions of every node, surface first, (n_points,3) m."""
         return super().rest_positions
@@ -163,6 +181,7 @@ class Model(_core.CoreModel):
         (docs/model.md §7.1), or an array (n,) summing to n.
         """
         f = _vectors(forces, self.n_nodes, "forces")
+        self._require_support("solve_static")
         if isinstance(weights, str):
             if weights == "uniform":
                 w = None
@@ -191,6 +210,7 @@ class Model(_core.CoreModel):
         """
         if not (np.isfinite(depth) and depth >= 0):
             raise ValueError(f"depth = {depth!r} m must be >= 0")
+        self._require_support("press")
         if not (np.isfinite(tip_radius) and tip_radius > 0):
             raise ValueError(f"tip_radius = {tip_radius!r} m must be positive")
         X = self.rest_positions
@@ -263,15 +283,38 @@ class Simulation(_core.CoreSimulation):
     def set_weights(self, weights):
         super().set_weights(np.ascontiguousarray(weights, float))
 
+    def _set_rows(self, value, what):
+        """Sets every node from (n_points,3), or the surface from (n,3)
+        (the solid's interior nodes then keep theirs)."""
+        a = np.asarray(value, float)
+        cur = np.array(getattr(super(), what))
+        if a.shape == cur.shape:
+            return a
+        ns = self._ns()
+        if ns is not None and a.shape == (ns, 3):
+            cur[:ns] = a
+            return cur
+        raise ValueError(f"{what} must have shape ({ns if ns is not None else len(cur)}, 3)"
+                         + (f" or ({len(cur)}, 3)" if ns is not None and ns != len(cur) else "")
+                         + f", got {a.shape}")
+
     @property
     def positions(self) -> np.ndarray:
         """Surface positions (n,3), m."""
         return super().positions[: self._ns()]
 
+    @positions.setter
+    def positions(self, value):
+        _core.CoreSimulation.positions.__set__(self, np.ascontiguousarray(self._set_rows(value, "positions")))
+
     @property
     def velocities(self) -> np.ndarray:
         """Surface velocities (n,3), m/s."""
         return super().velocities[: self._ns()]
+
+    @velocities.setter
+    def velocities(self, value):
+        _core.CoreSimulation.velocities.__set__(self, np.ascontiguousarray(self._set_rows(value, "velocities")))
 
     @property
     def displacements(self) -> np.ndarray:

@@ -140,26 +140,37 @@ def cmd_bench(args):
     rows = []
     for name, mesh, kind in cases:
         fixed = shapes.base_nodes(mesh) if kind == "breast" else mesh.vertices[:, 2] < mesh.vertices[:, 2].min() + 1e-9
-        model = Model(mesh, Material(E=3000.0, nu=0.45, mass=0.5), fixed=fixed, gravity=(0, 0, -9.81))
-        for label, kw in [("realtime-direct", dict(newton_iterations=1, matrix="frozen", solver="direct")),
-                          ("realtime-single", dict(newton_iterations=1, matrix="frozen", solver="direct-single")),
-                          ("realtime-cg", dict(newton_iterations=1, matrix="frozen", solver="cg")),
-                          ("exact-newton", dict(newton_iterations=8, matrix="exact", solver="direct"))]:
-            if label == "exact-newton" and model.n_nodes > 5000:
-                continue  # a refactorisation per iteration: seconds per step at this size
-            sim = Simulation(model, dt=1e-3, **kw)
-            sim.step(5)
-            d = np.array(sim.time_steps(args.steps if label != "exact-newton" else max(10, args.steps // 20)))
-            rows.append({"case": name, "nodes": int(model.n_nodes), "solver": label,
-                         "median_us": float(np.median(d) * 1e6), "p99_us": float(np.percentile(d, 99) * 1e6),
-                         "steps_per_s": float(1.0 / np.median(d))})
+        for scheme in ("solid", "B"):
+            if scheme == "solid" and mesh.n_vertices > 5000:
+                continue  # a tetrahedral factor of hundreds of millions of entries
+            model = Model(mesh, Material(E=3000.0, nu=0.45, mass=0.5), fixed=fixed, gravity=(0, 0, -9.81),
+                          scheme=scheme)
+            for label, kw in [("realtime-direct", dict(newton_iterations=1, matrix="frozen", solver="direct")),
+                              ("realtime-single", dict(newton_iterations=1, matrix="frozen", solver="direct-single")),
+                              ("realtime-cg", dict(newton_iterations=1, matrix="frozen", solver="cg")),
+                              ("exact-newton", dict(newton_iterations=8, matrix="exact", solver="direct"))]:
+                if label == "exact-newton" and model.n_nodes > 5000:
+                    continue  # a refactorisation per iteration: seconds per step at this size
+                if scheme == "solid" and label in ("realtime-cg", "exact-newton"):
+                    continue  # linear: exact Newton is the frozen step; CG is slower than the factor
+                sim = Simulation(model, dt=1e-3, **kw)
+                sim.step(2)
+                steps = args.steps if label != "exact-newton" else max(10, args.steps // 20)
+                if scheme == "solid":
+                    steps = max(5, args.steps // 30)
+                d = np.array(sim.time_steps(steps))
+                rows.append({"case": name, "scheme": scheme, "nodes": int(model.n_nodes),
+                             "all_nodes": int(model.n_points), "solver": label, "factor_nnz": int(sim.factor_nnz),
+                             "median_us": float(np.median(d) * 1e6), "p99_us": float(np.percentile(d, 99) * 1e6),
+                             "steps_per_s": float(1.0 / np.median(d))})
     if args.json:
         print(json.dumps(rows))
     else:
-        print(f"{'case':>12} {'nodes':>6} {'solver':>16} {'median us':>10} {'p99 us':>10} {'steps/s':>9}")
+        print(f"{'case':>12} {'scheme':>6} {'nodes':>6} {'all':>6} {'factor nnz':>11} {'solver':>16} "
+              f"{'median us':>10} {'p99 us':>10} {'steps/s':>9}")
         for r in rows:
-            print(f"{r['case']:>12} {r['nodes']:6d} {r['solver']:>16} {r['median_us']:10.1f} "
-                  f"{r['p99_us']:10.1f} {r['steps_per_s']:9.0f}")
+            print(f"{r['case']:>12} {r['scheme']:>6} {r['nodes']:6d} {r['all_nodes']:6d} {r['factor_nnz']:11d} "
+                  f"{r['solver']:>16} {r['median_us']:10.1f} {r['p99_us']:10.1f} {r['steps_per_s']:9.0f}")
     return 0
 
 

@@ -38,6 +38,46 @@ def check_closed_surface(vertices, faces) -> Dict[str, Any]:
 # Tetrahedral meshing
 # ---------------------------------------------------------------------------
 
+def _libc():
+    import ctypes
+    import ctypes.util
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+    libc.signal.restype = ctypes.c_void_p
+    libc.signal.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    return libc
+
+
+def _c_signal_handlers():
+    """The C-level SIGINT and SIGPIPE handlers in force now.
+
+    gmsh's initialize resets both to their defaults at the C level; Python
+    relies on SIGPIPE being ignored (or the first write to a closed socket
+    kills the process) and on its own SIGINT handler. Python's
+    signal.signal only works in the main thread, and models are also built
+    in worker threads (the demo server), so the handlers are saved and
+    restored through libc, which works from any thread."""
+    if not hasattr(signal, "SIGPIPE"):
+        return None
+    try:
+        libc = _libc()
+    except OSError:
+        return None
+    saved = {}
+    for sig in (signal.SIGINT, signal.SIGPIPE):
+        old = libc.signal(int(sig), None)  # SIG_DFL, read the old one ...
+        libc.signal(int(sig), old)         # ... and put it straight back
+        saved[int(sig)] = old
+    return libc, saved
+
+
+def _restore_c_signal_handlers(saved):
+    if saved is None:
+        return
+    libc, handlers = saved
+    for sig, old in handlers.items():
+        libc.signal(sig, old)
+
+
 def _mean_edge_length(V, F):
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     return float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
@@ -90,7 +130,7 @@ def tet_mesh_from_surface(vertices, faces, target_size=None,
     # gmsh's initialize resets SIGPIPE (and SIGINT) to their defaults at the
     # C level; Python relies on SIGPIPE being ignored, or the first write to
     # a closed socket kills the whole process. Restore both afterwards.
-    sigint = signal.getsignal(signal.SIGINT)
+    saved = _c_signal_handlers()
     gmsh.initialize(["-nopopup"], readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
@@ -122,8 +162,7 @@ def tet_mesh_from_surface(vertices, faces, target_size=None,
         _, tet_nodes = gmsh.model.mesh.getElementsByType(4)
     finally:
         gmsh.finalize()
-        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, sigint)
+        _restore_c_signal_handlers(saved)
 
     tags = np.asarray(tags, dtype=np.int64)
     coords = np.asarray(coords, float).reshape(-1, 3)

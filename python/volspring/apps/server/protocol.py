@@ -13,7 +13,7 @@ Client -> server messages (JSON objects, at most :data:`MAX_MESSAGE_BYTES`)::
 
     {"type": "probe", "position": [x, y, z]}   {"type": "release"}
     {"type": "material", "E": .., "nu": .., "mass": ..}   (any subset)
-    {"type": "scheme", "scheme": "A" | "B"}    {"type": "weights", "mode": "uniform" | "runtime"}
+    {"type": "scheme", "scheme": "solid" | "A" | "B"}    {"type": "weights", "mode": "uniform" | "runtime"}
     {"type": "radius", "r": ..}   {"type": "gravity", "on": true | false}   {"type": "reset"}
     {"type": "ping"}   {"type": "ack"} (after each frame: turns on flow control for this client)
 
@@ -149,7 +149,7 @@ def _gravity(msg):
 _PARSERS = {
     "probe": _probe,
     "material": _material,
-    "scheme": lambda m: dict(type="scheme", scheme=_choice(m, "scheme", ("A", "B"), "'scheme'")),
+    "scheme": lambda m: dict(type="scheme", scheme=_choice(m, "scheme", ("solid", "A", "B"), "'scheme'")),
     "weights": lambda m: dict(type="weights", mode=_choice(m, "mode", ("uniform", "runtime"), "'weights' mode")),
     "radius": lambda m: dict(type="radius", r=_number(m, "r", *LIMITS["radius"])),
     "gravity": _gravity,
