@@ -18,8 +18,8 @@ __all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fi
 #: Built-in model names (anything else is read as a mesh file path).
 MODELS = ("breast", "cube", "sphere")
 #: Starting parameters of the hosted simulation.
-DEFAULTS = dict(E=3000.0, nu=0.45, mass=0.5, scheme="B", gravity=True, weights="runtime",
-                radius=0.02, rate_hz=1000.0)
+DEFAULTS = dict(E=3000.0, nu=0.45, mass=0.5, scheme="solid", gravity=True, weights="runtime",
+                radius=0.02, rate_hz=1000.0, tip_radius=0.008)
 
 
 def fixed_region(vertices: np.ndarray, mode: str = "fraction", value: float = 0.1,
@@ -128,7 +128,7 @@ class SimulationHost:
         gravity = (0.0, 0.0, -9.81) if p["gravity"] else (0.0, 0.0, 0.0)
         model = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=gravity)
         rt = vs.Realtime(model, rate_hz=float(p["rate_hz"]), radius=float(p["radius"]),
-                         weights=p["weights"])
+                         weights=p["weights"], tip_radius=float(p["tip_radius"]))
         return Built(mesh, np.asarray(fixed, bool), label, p, dict(changes), model, rt)
 
     def install(self, built: Built):
@@ -209,7 +209,7 @@ class SimulationHost:
         return dict(type="state", generation=self.generation, label=self.label,
                     n=int(len(self.rest)), E=p["E"], nu=p["nu"], mass=p["mass"], scheme=p["scheme"],
                     gravity=bool(p["gravity"]), weights=p["weights"], radius=p["radius"],
-                    stats=self.stats())
+                    tip_radius=p["tip_radius"], stats=self.stats())
 
     def frame(self, counter: int) -> Optional[bytes]:
         """The current state as a binary frame, or None when no loop runs."""
