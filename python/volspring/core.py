@@ -55,6 +55,25 @@ def _fixed_mask(fixed, n: int):
 
 _SURFACE_ONLY = ("discretisation", "column", "normal_modulus", "shear_layer")
 
+# The last few tetrahedralisations, keyed by the surface and the size: a
+# material change (the viewer's sliders) rebuilds the model, not the mesh.
+_TET_CACHE: "dict" = {}
+_TET_CACHE_SIZE = 4
+
+
+def _tetrahedra(vertices: np.ndarray, faces: np.ndarray, tet_size):
+    import hashlib
+    from .geometry.tetra import tet_mesh_from_surface
+    key = (hashlib.sha1(vertices.tobytes()).hexdigest(), hashlib.sha1(faces.tobytes()).hexdigest(),
+           vertices.shape, faces.shape, tet_size)
+    hit = _TET_CACHE.pop(key, None)
+    if hit is None:
+        hit = tet_mesh_from_surface(vertices, faces, target_size=tet_size)
+    _TET_CACHE[key] = hit
+    while len(_TET_CACHE) > _TET_CACHE_SIZE:
+        _TET_CACHE.pop(next(iter(_TET_CACHE)))
+    return hit
+
 
 class Model(_core.CoreModel):
     """The immutable model: mesh, estimated masses and stiffnesses, material.
@@ -90,10 +109,9 @@ class Model(_core.CoreModel):
             if tet_size is not None and not (np.isfinite(tet_size) and tet_size > 0):
                 raise ValueError(f"tet_size = {tet_size!r} m must be a positive length")
             from .geometry.mesh import check
-            from .geometry.tetra import tet_mesh_from_surface
             # Name what is wrong with the surface before gmsh tries to fill it.
             check(mesh)
-            points, tets = tet_mesh_from_surface(vertices, faces, target_size=tet_size)
+            points, tets = _tetrahedra(vertices, faces, tet_size)
             if f is not None:
                 f = np.vstack([f, np.zeros((len(points) - ns, 3), bool)])
             self = super().__new__(cls, vertices, faces, material, scheme="solid", fixed=f,
