@@ -357,11 +357,39 @@ pub struct StaticReport {
     pub iterations: usize,
     /// Largest residual force on a free dof at the end, N.
     pub residual: f64,
+    /// Largest component of the last Newton update, m.
+    pub last_update: f64,
+}
+
+/// The diagonal of the rest nodes' bounding box, m: the body's length scale.
+pub fn body_size(model: &Model) -> f64 {
+    let rest = model.rest_positions();
+    let (mut lo, mut hi) = (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY));
+    for x in rest {
+        lo = lo.inf(x);
+        hi = hi.sup(x);
+    }
+    (hi - lo).norm()
 }
 
 /// Static equilibrium `F(x) + F_ext = 0` by Newton from the current
 /// positions (§8.5). Leaves the equilibrium in `state.positions`, zero velocity.
+///
+/// Converged (§8.5) when the largest free residual is at most `tolerance`
+/// times the problem's force scale (the larger of the load and the largest
+/// internal force, N), or when the last Newton update is at most
+/// `tolerance` times the body's size (m): below that the residual is
+/// rounding in the force sums, which an absolute test in newtons cannot
+/// see past (a 1e-6 N load on a 10 cm sphere stalled at 6e-16 N, E = 1e12 Pa
+/// at 2e-7 N). The equilibrium is then checked for an exploded or inverted
+/// state (§8.6).
 pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tolerance: f64) -> Result<StaticReport> {
+    if max_iterations == 0 {
+        return Err(Error::Input("max_iterations must be >= 1".into()));
+    }
+    if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 1.0) {
+        return Err(Error::Input(format!("tolerance = {tolerance} must lie in (0, 1)")));
+    }
     let n = model.n_nodes();
     state.velocities.iter_mut().for_each(|v| *v = Vec3::zeros());
     let load_scale = state
@@ -369,16 +397,22 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
         .iter()
         .zip(&model.node_mass)
         .map(|(f, m)| f.amax().max(m * model.options.gravity.amax()))
-        .fold(0.0f64, f64::max)
-        .max(1e-300);
+        .fold(0.0f64, f64::max);
+    let step_tolerance = tolerance * body_size(model);
+    let check = StateCheck::new(model);
     let mut residual = f64::INFINITY;
+    let mut update = f64::INFINITY;
     let mut contact_on_tool = state.contact.tool.is_none();
-    for it in 1..=max_iterations {
+    for it in 1..=max_iterations + 1 {
         let sc = &mut state.scratch;
         state.volume = internal_forces(model, &state.positions, &state.velocities, &state.weights, &mut sc.force, &mut sc.grad);
         residual = 0.0;
+        // The internal force scale counts the fixed dofs too: there it is
+        // the support reaction, which balances the load.
+        let mut force_scale = load_scale;
         for i in 0..n {
             let r = sc.force[i] + state.external_force[i];
+            force_scale = force_scale.max(sc.force[i].amax());
             for a in 0..3 {
                 let d = 3 * i + a;
                 sc.rhs[d] = if model.fixed_dof[d] { 0.0 } else { r[a] };
@@ -402,9 +436,17 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
                 residual = residual.max(sc.v_tmp[d / 3][d % 3].abs());
             }
         }
-        let scale = load_scale.max(contact_scale);
-        if (it > 1 || state.contact.tool.is_none()) && residual <= tolerance * scale && contact_on_tool {
-            return Ok(StaticReport { iterations: it - 1, residual });
+        if !residual.is_finite() {
+            return Err(Error::Solver("the static solve diverged (non-finite residual)".into()));
+        }
+        let scale = force_scale.max(contact_scale);
+        let small = residual <= tolerance * scale || update <= step_tolerance;
+        if (it > 1 || state.contact.tool.is_none()) && small && contact_on_tool {
+            check.check(model, state)?;
+            return Ok(StaticReport { iterations: it - 1, residual, last_update: update.min(f64::MAX) });
+        }
+        if it > max_iterations {
+            break;
         }
         // A linear model's matrix does not depend on x: factor it once
         // (which also keeps the contact's cached columns, §14).
@@ -414,9 +456,12 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
         state.scratch.frozen_valid = false;
         solve_with_bulk(model, state, LinearSolver::Direct, false)?;
         apply_contact(model, state, LinearSolver::Direct)?;
+        update = 0.0;
         for i in 0..n {
             let sc = &state.scratch;
-            state.positions[i] += Vec3::new(sc.rhs[3 * i], sc.rhs[3 * i + 1], sc.rhs[3 * i + 2]);
+            let d = Vec3::new(sc.rhs[3 * i], sc.rhs[3 * i + 1], sc.rhs[3 * i + 2]);
+            state.positions[i] += d;
+            update = update.max(d.amax());
         }
         // The constraint is linearised about the predicted positions; the
         // press has converged when the contact nodes lie on the sphere.
@@ -431,7 +476,79 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
         }
     }
     Err(Error::Solver(format!(
-        "the static solve did not converge in {max_iterations} iterations (residual {residual:.3e} N); \
-         the load may be too large for the linear regime"
+        "the static solve did not converge in {max_iterations} iterations (residual {residual:.3e} N for a \
+         load of {load_scale:.3e} N, last update {update:.3e} m); the load may be too large for the linear regime"
     )))
+}
+
+/// The limits of a physical state (§8.6): tells an exploded or inverted
+/// body from a deformed one. Built once per model (it measures the rest
+/// shape), then one pass over the nodes per check.
+#[derive(Clone, Copy, Debug)]
+pub struct StateCheck {
+    /// Largest distance of a rest node from the nodes' mean, m.
+    pub rest_radius: f64,
+}
+
+impl StateCheck {
+    /// Largest |dV/V0| a state may have: soft tissue is nearly
+    /// incompressible, and at half its volume gained or lost the linear
+    /// springs of the model (§5) are far outside their range.
+    pub const MAX_VOLUME_CHANGE: f64 = 0.5;
+    /// How far a node may lie from the centroid, in rest radii: at twice
+    /// the rest radius the body has at least doubled in extent.
+    pub const MAX_RADIUS_RATIO: f64 = 2.0;
+
+    pub fn new(model: &Model) -> Self {
+        let rest = model.rest_positions();
+        StateCheck { rest_radius: max_radius(rest).0 }
+    }
+
+    /// Ok for a physical state; otherwise a `Solver` error that says what
+    /// broke. Uses `state.volume` (the last force evaluation's or step's).
+    /// Measured about the current centroid, so rigid motion (a free body
+    /// falling, turning) is never mistaken for an explosion.
+    pub fn check(&self, model: &Model, state: &State) -> Result<()> {
+        let ratio = state.volume / model.rest_volume;
+        let (radius, node) = max_radius(&state.positions);
+        let what = if !(radius.is_finite() && ratio.is_finite()) {
+            "non-finite positions or volume".to_string()
+        } else if ratio <= 0.0 {
+            format!("the body turned inside out (volume {:.1}% of rest)", 100.0 * ratio)
+        } else if (ratio - 1.0).abs() > Self::MAX_VOLUME_CHANGE {
+            format!(
+                "the volume changed by {:+.1}% (more than ±{:.0}%)",
+                100.0 * (ratio - 1.0),
+                100.0 * Self::MAX_VOLUME_CHANGE
+            )
+        } else if radius > Self::MAX_RADIUS_RATIO * self.rest_radius {
+            format!(
+                "node {node} is {radius:.3e} m from the centroid, {:.1} times the body's rest radius {:.3e} m",
+                radius / self.rest_radius,
+                self.rest_radius
+            )
+        } else {
+            return Ok(());
+        };
+        Err(Error::Solver(format!(
+            "the state exploded at t = {:.4} s: {what}; the load, the coupling or the time step is too \
+             large for the material (E = {} Pa)",
+            state.time, model.material.youngs_modulus
+        )))
+    }
+}
+
+/// (largest distance from the mean of `x`, the node at it); NaN-safe: a
+/// non-finite position gives an infinite radius.
+fn max_radius(x: &[Vec3]) -> (f64, usize) {
+    let c = x.iter().sum::<Vec3>() / x.len().max(1) as f64;
+    let mut best = (0.0f64, 0usize);
+    for (i, p) in x.iter().enumerate() {
+        let d = (p - c).norm_squared();
+        // `!(d <= best)` is true for NaN: report it as infinitely far.
+        if !(d <= best.0) {
+            best = (if d.is_nan() { f64::INFINITY } else { d }, i);
+        }
+    }
+    (best.0.sqrt(), best.1)
 }
