@@ -45,13 +45,42 @@ pub fn load_weights(model: &Model, forces: &[Vec3], out: &mut [f64]) {
 /// measured on the breast for E = 0.5-30 kPa and ν = 0.3-0.49.
 pub const DEFAULT_LOCALITY: f64 = 1.0;
 
-pub fn runtime_weights(model: &Model, point: &Vec3, force: &Vec3, radius: f64, locality: f64, out: &mut [f64]) {
-    let m = force.norm();
-    if m == 0.0 {
-        out.iter_mut().for_each(|w| *w = 1.0);
-        return;
+///
+/// Inputs are checked (a NaN force gave NaN weights, an unclamped locality
+/// negative ones): `point` and `force` finite (N, m), `radius` finite and
+/// > 0 (m), `locality` in [0, 1]; otherwise `Error::Input` and `out` is
+/// left as it was. The force direction is taken after scaling by its
+/// largest component, so neither 1e-300 N nor 1e300 N under- or overflows.
+pub fn runtime_weights(
+    model: &Model,
+    point: &Vec3,
+    force: &Vec3,
+    radius: f64,
+    locality: f64,
+    out: &mut [f64],
+) -> crate::Result<()> {
+    let bad = |m: String| Err(crate::Error::Input(m));
+    if !point.iter().all(|c| c.is_finite()) {
+        return bad(format!("runtime weights: point {:?} m must be finite", point.as_slice()));
     }
-    let d = force / m;
+    if !force.iter().all(|c| c.is_finite()) {
+        return bad(format!("runtime weights: force {:?} N must be finite", force.as_slice()));
+    }
+    if !(radius.is_finite() && radius > 0.0) {
+        return bad(format!("runtime weights: radius = {radius} m must be positive and finite"));
+    }
+    if !(0.0..=1.0).contains(&locality) {
+        return bad(format!("runtime weights: locality = {locality} must lie in [0, 1]"));
+    }
+    if out.len() != model.n_nodes() {
+        return bad(format!("runtime weights: {} outputs for {} nodes", out.len(), model.n_nodes()));
+    }
+    let scale = force.amax();
+    if scale == 0.0 {
+        out.iter_mut().for_each(|w| *w = 1.0);
+        return Ok(());
+    }
+    let d = (force / scale).normalize();
     for (i, x) in model.rest_positions().iter().enumerate() {
         let s = (x - point).norm() / radius;
         out[i] = if s < 1.0 {
@@ -64,8 +93,8 @@ pub fn runtime_weights(model: &Model, point: &Vec3, force: &Vec3, radius: f64, l
         };
     }
     normalise_weights(out);
-    let beta = locality.clamp(0.0, 1.0);
-    out.iter_mut().for_each(|w| *w = (1.0 - beta) + beta * *w);
+    out.iter_mut().for_each(|w| *w = (1.0 - locality) + locality * *w);
+    Ok(())
 }
 
 /// What the device holds (§9, §14).
