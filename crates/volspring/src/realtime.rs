@@ -2,18 +2,37 @@
 //! a haptic rate with the implicit solver, reads the device input and
 //! publishes positions, feedback force and timing through lock-free triple
 //! buffers, so neither side ever waits for the other.
+//!
+//! The loop is the part a person holds: its device force is limited in size
+//! and rate (§10.1), a diverged or exploded state halts it with the force at
+//! zero until `reset()` (§10.2), and `stop()` wakes it from its sleep.
 
 use crate::error::{Error, Result};
 use crate::geometry::Vec3;
-use crate::interaction::{runtime_weights, Probe};
+use crate::interaction::{runtime_weights, Probe, ProbeKind, ProbeState};
 use crate::model::Model;
-use crate::solver::{step_implicit, ImplicitSettings};
+use crate::solver::{step_implicit, ImplicitSettings, StateCheck};
 use crate::state::State;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use triple_buffer::{triple_buffer, Input, Output};
+
+/// Loop rates accepted, Hz: below 1 Hz nothing is interactive, above
+/// 20 kHz no step of a model worth simulating fits in the period.
+pub const MIN_RATE_HZ: f64 = 1.0;
+pub const MAX_RATE_HZ: f64 = 20_000.0;
+/// Default largest device force, N (§10.1): the peak of the desktop class
+/// (Novint Falcon 9 N, Phantom Premium 1.5 8.5 N; a Touch renders 3.3 N,
+/// so lower it there).
+pub const DEFAULT_FORCE_LIMIT: f64 = 8.0;
+/// Default largest change of the device force, N/s (§10.1): 1 N per
+/// millisecond, a full 8 N onset in 8 ms. The probe's own rate at a brisk
+/// 1 m/s hand speed is k_c v = 200 N/s, so only jumps (a teleport, a
+/// glitch) meet it.
+pub const DEFAULT_FORCE_RATE_LIMIT: f64 = 1000.0;
 
 /// How the bulk weights follow the interaction (§7).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -23,7 +42,7 @@ pub enum WeightsMode {
 }
 
 /// What the device side sends to the loop.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DeviceInput {
     /// Device (tool tip) position, m; None when the probe is lifted.
     pub device: Option<Vec3>,
@@ -32,8 +51,37 @@ pub struct DeviceInput {
     pub radius: f64,
     /// Locality β of the runtime weights (§7.3), in [0, 1].
     pub locality: f64,
-    /// Incremented to ask the loop to reset to rest.
+    /// Sequence number of the last reset asked for: the loop resets once
+    /// each time it grows (`Realtime::reset`), never for an older number.
     pub reset_generation: u64,
+}
+
+impl DeviceInput {
+    /// Finite device position, radius > 0 (m), locality in [0, 1].
+    pub fn validate(&self) -> Result<()> {
+        if let Some(p) = self.device {
+            if !p.iter().all(|c| c.is_finite()) {
+                return Err(Error::Input(format!("device position {:?} m must be finite", p.as_slice())));
+            }
+        }
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            return Err(Error::Input(format!("radius = {} m must be positive and finite", self.radius)));
+        }
+        if !(0.0..=1.0).contains(&self.locality) {
+            return Err(Error::Input(format!("locality = {} must lie in [0, 1]", self.locality)));
+        }
+        Ok(())
+    }
+}
+
+/// Whether the loop is stepping (§10.2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LoopStatus {
+    #[default]
+    Running,
+    /// Halted on a diverged or exploded state: the state is at rest, the
+    /// device force zero and the device ignored until `reset()`.
+    Fault,
 }
 
 /// Timing of the loop over its recent window.
@@ -47,6 +95,12 @@ pub struct LoopStats {
     pub step_max_us: f64,
     /// Ticks whose step did not finish within the period, since start.
     pub overruns: u64,
+    /// Resets done, since start.
+    pub resets: u64,
+    /// Faults (diverged or exploded states), since start.
+    pub faults: u64,
+    /// Steps whose device force the force or rate limit cut (§10.1).
+    pub force_limited: u64,
 }
 
 /// What the loop publishes after every step.
@@ -57,15 +111,20 @@ pub struct Frame {
     pub time: f64,
     /// Positions, m, single precision for transport, shape (n,).
     pub positions: Vec<[f32; 3]>,
-    /// Force on the device, N.
+    /// Force on the device, N, within the force and rate limits (§10.1).
     pub feedback_force: Vec3,
     /// Contact point on the surface, m, if touching.
     pub contact: Option<Vec3>,
     /// (V - V0)/V0.
     pub volume_deviation: f64,
     pub stats: LoopStats,
-    /// Set if the loop stopped on a solver error.
+    pub status: LoopStatus,
+    /// What the loop halted on, while `status` is `Fault`.
     pub error: Option<String>,
+    /// Which fault or recovery `error` was copied for: each buffer slot
+    /// copies the message once per change, not every step (a step
+    /// allocates nothing).
+    fault_seq: u64,
 }
 
 /// Settings of the loop.
@@ -76,6 +135,10 @@ pub struct RealtimeConfig {
     pub weights: WeightsMode,
     pub radius: f64,
     pub settings: ImplicitSettings,
+    /// Largest force on the device and on the tissue, N (§10.1).
+    pub force_limit: f64,
+    /// Largest change of the device force, N/s (§10.1).
+    pub force_rate_limit: f64,
 }
 
 impl Default for RealtimeConfig {
@@ -86,15 +149,43 @@ impl Default for RealtimeConfig {
             weights: WeightsMode::Runtime,
             radius: 0.02,
             settings: ImplicitSettings::realtime(),
+            force_limit: DEFAULT_FORCE_LIMIT,
+            force_rate_limit: DEFAULT_FORCE_RATE_LIMIT,
         }
+    }
+}
+
+impl RealtimeConfig {
+    pub fn validate(&self) -> Result<()> {
+        if !(MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz) {
+            return Err(Error::Input(format!(
+                "rate_hz = {} must lie in [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz",
+                self.rate_hz
+            )));
+        }
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            return Err(Error::Input(format!("radius = {} m must be positive", self.radius)));
+        }
+        for (name, v, unit) in [("force_limit", self.force_limit, "N"), ("force_rate_limit", self.force_rate_limit, "N/s")]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::Input(format!("{name} = {v} {unit} must be positive and finite")));
+            }
+        }
+        self.probe.validate()
     }
 }
 
 /// A running loop. Dropping it stops the thread.
 pub struct Realtime {
     input: Input<DeviceInput>,
+    /// The input last sent, which the setters start from. (The triple
+    /// buffer's input slot holds an older input after a write: copying it
+    /// replayed a stale reset on every later setter.)
+    current: DeviceInput,
     output: Output<Frame>,
     running: Arc<AtomicBool>,
+    halted: Arc<AtomicBool>,
     thread: Option<JoinHandle<State>>,
     pub model: Arc<Model>,
     pub config: RealtimeConfig,
@@ -103,18 +194,15 @@ pub struct Realtime {
 impl Realtime {
     /// Starts stepping `model` from `state` (or rest) at `config.rate_hz`.
     pub fn start(model: Arc<Model>, state: Option<State>, config: RealtimeConfig) -> Result<Self> {
-        if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 100_000.0) {
-            return Err(Error::Input(format!("rate_hz = {} must be in (0, 100000]", config.rate_hz)));
-        }
-        if !(config.radius.is_finite() && config.radius > 0.0) {
-            return Err(Error::Input(format!("radius = {} m must be positive", config.radius)));
-        }
-        config.probe.validate()?;
+        config.validate()?;
         let mut state = match state {
             Some(s) => s,
             None => State::new(&model)?,
         };
         let mut config = config;
+        if state.positions.len() != model.n_nodes() || !state.is_finite() {
+            return Err(Error::Input("the start state must be finite and belong to the model".into()));
+        }
         let dt = 1.0 / config.rate_hz;
         // Factor the frozen matrix before the clock starts.
         step_implicit(&model, &mut state, dt, &config.settings)?;
@@ -142,7 +230,9 @@ impl Realtime {
             contact: None,
             volume_deviation: 0.0,
             stats: LoopStats::default(),
+            status: LoopStatus::Running,
             error: None,
+            fault_seq: 0,
         };
         let input0 = DeviceInput {
             device: None,
@@ -154,24 +244,38 @@ impl Realtime {
         let (input, input_rx) = triple_buffer(&input0);
         let (frame_tx, output) = triple_buffer(&frame0);
         let running = Arc::new(AtomicBool::new(true));
+        let halted = Arc::new(AtomicBool::new(false));
         let thread = {
-            let (model, running) = (model.clone(), running.clone());
+            let (model, running, halted) = (model.clone(), running.clone(), halted.clone());
             std::thread::Builder::new()
                 .name("volspring-realtime".into())
-                .spawn(move || run(model, state, config, input_rx, frame_tx, running))
+                .spawn(move || run(model, state, config, input_rx, frame_tx, running, halted))
                 .map_err(|e| Error::Input(format!("could not start the loop thread: {e}")))?
         };
-        Ok(Realtime { input, output, running, thread: Some(thread), model, config })
+        Ok(Realtime { input, current: input0, output, running, halted, thread: Some(thread), model, config })
     }
 
-    /// Sends the device input (never blocks).
-    pub fn send(&mut self, input: DeviceInput) {
-        self.input.write(input);
+    /// Sends the device input (never blocks). A reset is a one-shot
+    /// command: `reset_generation` only ever grows, so an input built from
+    /// an older copy cannot ask for a reset again.
+    pub fn send(&mut self, input: DeviceInput) -> Result<()> {
+        input.validate()?;
+        self.current = DeviceInput { reset_generation: self.current.reset_generation.max(input.reset_generation), ..input };
+        self.input.write(self.current);
+        Ok(())
+    }
+
+    /// Asks for one reset to rest with the probe lifted; the loop keeps
+    /// running and leaves a fault (§10.2).
+    pub fn reset(&mut self) {
+        self.current.reset_generation += 1;
+        self.current.device = None;
+        self.input.write(self.current);
     }
 
     /// The last input sent.
     pub fn last_input(&self) -> &DeviceInput {
-        self.input.input_buffer()
+        &self.current
     }
 
     /// The newest frame (never blocks; a consistent copy of one step).
@@ -179,13 +283,33 @@ impl Realtime {
         self.output.read()
     }
 
+    /// The thread is alive and stepping (not stopped, not halted on a fault).
     pub fn is_running(&self) -> bool {
-        self.running.load(Ordering::Relaxed) && self.thread.as_ref().is_some_and(|t| !t.is_finished())
+        self.running.load(Ordering::Acquire) && !self.is_halted() && !self.is_finished()
     }
 
-    /// Stops the loop and returns its state, exactly as the last step left it.
+    /// Halted on a fault until `reset()` (§10.2).
+    pub fn is_halted(&self) -> bool {
+        self.halted.load(Ordering::Acquire)
+    }
+
+    /// The thread has ended (or was joined).
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Tells the loop to end and wakes it if it sleeps; does not wait.
+    pub fn request_stop(&self) {
+        self.running.store(false, Ordering::Release);
+        if let Some(t) = &self.thread {
+            t.thread().unpark();
+        }
+    }
+
+    /// Stops the loop and returns its state, exactly as the last step left
+    /// it. Waits for the step under way at most, never for the period.
     pub fn stop(&mut self) -> Option<State> {
-        self.running.store(false, Ordering::Relaxed);
+        self.request_stop();
         self.thread.take().and_then(|t| t.join().ok())
     }
 }
@@ -204,13 +328,159 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[k]
 }
 
+/// `v` shortened to at most `limit` (N), exactly: a few ulps under, as the
+/// norm of the scaled vector rounds too (8.000000000000002 N was published).
+fn clamp_norm(v: Vec3, limit: f64) -> Vec3 {
+    let n = v.norm();
+    if n <= limit {
+        v
+    } else {
+        v * (limit / n * (1.0 - 4.0 * f64::EPSILON))
+    }
+}
+
+/// `target`, moved from `prev` by at most `max_step` (N): the rate limit
+/// of §10.1. Between two forces within the force limit, so within it too.
+fn limit_rate(prev: Vec3, target: Vec3, max_step: f64) -> Vec3 {
+    let d = target - prev;
+    let n = d.norm();
+    if n > max_step {
+        prev + d * (max_step / n)
+    } else {
+        target
+    }
+}
+
+/// The device position the coupling sees: `p` pulled in to within `reach`
+/// (m) of `centre` (§10.1). Farther out the probe touches nothing, and
+/// deeper in the saturated force only takes its direction from it, so
+/// nothing physical changes; but the coupling's arithmetic stays finite
+/// for any finite input (1e300 m). Scaled by the largest component first
+/// so the norm cannot overflow.
+fn bound_device(p: Vec3, centre: Vec3, reach: f64) -> Vec3 {
+    let d = p - centre;
+    let a = d.amax();
+    if !(a > 0.0) {
+        return p;
+    }
+    let unit = d / a;
+    let dist = a * unit.norm();
+    if dist <= reach {
+        p
+    } else {
+        centre + unit * (reach / unit.norm())
+    }
+}
+
+/// What one tick works on: the model, its state and the probe.
+struct Tick {
+    model: Arc<Model>,
+    state: State,
+    config: RealtimeConfig,
+    dt: f64,
+    probe: ProbeState,
+    weights: Vec<f64>,
+    /// (point, direction, radius, locality) the weights were last computed for.
+    weights_for: Option<(Vec3, Vec3, f64, f64)>,
+    check: StateCheck,
+    centre: Vec3,
+    reach: f64,
+}
+
+impl Tick {
+    /// Coupling, weights and one implicit step; returns the force on the
+    /// device within the force limit, N, and whether the limit cut it.
+    /// An error is a fault (§10.2): a failed step or an exploded state.
+    fn step(&mut self, inp: &DeviceInput) -> std::result::Result<(Vec3, bool), String> {
+        let (model, state, dt) = (&*self.model, &mut self.state, self.dt);
+        let device = inp.device.filter(|p| p.iter().all(|c| c.is_finite())).map(|p| bound_device(p, self.centre, self.reach));
+        // §9: the patch coupling sets its force for this step; the sphere
+        // tool (§14) is placed for the step to solve its contact.
+        let mut from_update = self.probe.update(model, state, device, dt);
+        // §10.1: the patch pushes at most force_limit, on the tissue as on
+        // the hand, so what is felt is what the tissue gets. (The sphere is
+        // a position constraint: only what the device renders is limited.)
+        let f = from_update.norm();
+        let mut limited = false;
+        if self.probe.probe.kind == ProbeKind::Patch && f > self.config.force_limit {
+            let clamped = clamp_norm(from_update, self.config.force_limit);
+            let s = clamped.norm() / f;
+            for &i in self.probe.contact_nodes() {
+                state.external_force[i] *= s;
+            }
+            from_update = clamped;
+            limited = true;
+        }
+        if !from_update.iter().all(|c| c.is_finite()) {
+            return Err(format!("non-finite coupling force at t = {:.4} s", state.time));
+        }
+        match (inp.weights, self.probe.contact_force()) {
+            (WeightsMode::Runtime, Some((point, force))) if force.norm() > 0.0 => {
+                // Recompute (and re-solve the cached rank-one) only when the
+                // contact moved by r/20 or the force turned by ~3 degrees.
+                let dir = force.normalize();
+                let stale = self.weights_for.is_none_or(|(p, d, r, b)| {
+                    (p - point).norm() > 0.05 * inp.radius || d.dot(&dir) < 0.9986 || r != inp.radius || b != inp.locality
+                });
+                if stale && runtime_weights(model, &point, &force, inp.radius, inp.locality, &mut self.weights).is_ok() {
+                    // The patch under the tool is the displaced volume: it
+                    // takes no penalty (§7.2), the tool already holds it.
+                    for &i in self.probe.contact_nodes() {
+                        self.weights[i] = 0.0;
+                    }
+                    crate::interaction::normalise_weights(&mut self.weights);
+                    let _ = state.set_weights(&self.weights);
+                    self.weights_for = Some((point, dir, inp.radius, inp.locality));
+                }
+            }
+            _ => {
+                if self.weights_for.is_some() {
+                    self.weights.iter_mut().for_each(|w| *w = 1.0);
+                    let _ = state.set_weights(&self.weights);
+                    self.weights_for = None;
+                }
+            }
+        }
+        step_implicit(model, state, dt, &self.config.settings).map_err(|e| e.to_string())?;
+        // §8.6: a step can succeed into an exploded or inverted body.
+        self.check.check(model, state).map_err(|e| e.to_string())?;
+        let feedback = self.probe.feedback(model, state, from_update);
+        if !feedback.iter().all(|c| c.is_finite()) {
+            return Err(format!("non-finite contact force at t = {:.4} s", state.time));
+        }
+        limited |= feedback.norm() > self.config.force_limit;
+        Ok((clamp_norm(feedback, self.config.force_limit), limited))
+    }
+
+    /// Back to rest with the tool lifted. The patch's forces are cleared
+    /// first: `release` forgets the patch, and a force left on it pressed
+    /// the tissue after every reset.
+    fn rest(&mut self) {
+        if self.probe.probe.kind == ProbeKind::Patch {
+            for &i in self.probe.contact_nodes() {
+                self.state.external_force[i] = Vec3::zeros();
+            }
+        }
+        self.state.reset(&self.model);
+        self.probe.release_from(&mut self.state);
+        // After a divergence the cached S⁻¹u may hold NaN, and a NaN never
+        // compares as stale: rebuild it.
+        self.state.scratch.bulk_cache_valid = false;
+    }
+}
+
+fn panic_text(p: &(dyn std::any::Any + Send)) -> &str {
+    p.downcast_ref::<&str>().copied().or_else(|| p.downcast_ref::<String>().map(|s| s.as_str())).unwrap_or("panic")
+}
+
 fn run(
     model: Arc<Model>,
-    mut state: State,
+    state: State,
     config: RealtimeConfig,
     mut input_rx: Output<DeviceInput>,
     mut frame_tx: Input<Frame>,
     running: Arc<AtomicBool>,
+    halted: Arc<AtomicBool>,
 ) -> State {
     let n = model.n_nodes();
     let dt = 1.0 / config.rate_hz;
@@ -219,61 +489,66 @@ fn run(
     let mut durations = vec![0.0f64; WINDOW];
     let mut sorted = vec![0.0f64; WINDOW];
     let mut filled = 0usize;
-    let mut probe = config.probe.clone_state();
-    let mut weights = vec![1.0; n];
-    // (point, direction, radius) the weights were last computed for.
-    let mut weights_for: Option<(Vec3, Vec3, f64, f64)> = None;
+    let check = StateCheck::new(&model);
+    let centre = model.rest_positions().iter().sum::<Vec3>() / n as f64;
+    let mut tick = Tick {
+        probe: config.probe.clone_state(),
+        weights: vec![1.0; n],
+        weights_for: None,
+        // Ten body radii: a device farther away touches nothing (§10.1).
+        reach: 10.0 * check.rest_radius,
+        check,
+        centre,
+        dt,
+        config,
+        state,
+        model,
+    };
+    let max_force_step = config.force_rate_limit * dt;
+    let mut device_force = Vec3::zeros();
     let mut stats = LoopStats::default();
     let mut reset_seen = 0u64;
     let mut window_start = Instant::now();
     let mut window_steps = 0u64;
     let mut next = Instant::now() + period;
     let mut error: Option<String> = None;
-    while running.load(Ordering::Relaxed) {
+    let mut fault_seq = 0u64;
+    while running.load(Ordering::Acquire) {
         let t0 = Instant::now();
-        let inp = input_rx.read().clone();
-        if inp.reset_generation != reset_seen {
+        let inp = *input_rx.read();
+        if inp.reset_generation > reset_seen {
             reset_seen = inp.reset_generation;
-            state.reset(&model);
-            probe.release_from(&mut state);
-        }
-        // §9: the virtual coupling sets the contact force for this step.
-        let from_update = probe.update(&model, &mut state, inp.device, dt);
-        match (inp.weights, probe.contact_force()) {
-            (WeightsMode::Runtime, Some((point, force))) if force.norm() > 0.0 => {
-                // Recompute (and re-solve the cached rank-one) only when the
-                // contact moved by r/20 or the force turned by ~3 degrees.
-                let dir = force.normalize();
-                let stale = weights_for.is_none_or(|(p, d, r, b)| {
-                    (p - point).norm() > 0.05 * inp.radius || d.dot(&dir) < 0.9986 || r != inp.radius || b != inp.locality
-                });
-                if stale {
-                    runtime_weights(&model, &point, &force, inp.radius, inp.locality, &mut weights);
-                    // The patch under the tool is the displaced volume: it
-                    // takes no penalty (§7.2), the tool already holds it.
-                    for &i in probe.contact_nodes() {
-                        weights[i] = 0.0;
-                    }
-                    crate::interaction::normalise_weights(&mut weights);
-                    let _ = state.set_weights(&weights);
-                    weights_for = Some((point, dir, inp.radius, inp.locality));
-                }
-            }
-            _ => {
-                if weights_for.is_some() {
-                    weights.iter_mut().for_each(|w| *w = 1.0);
-                    let _ = state.set_weights(&weights);
-                    weights_for = None;
-                }
+            tick.rest();
+            stats.resets += 1;
+            if error.take().is_some() {
+                fault_seq += 1;
+                halted.store(false, Ordering::Release);
             }
         }
         if error.is_none() {
-            if let Err(e) = step_implicit(&model, &mut state, dt, &config.settings) {
-                error = Some(e.to_string());
-                state.reset(&model);
+            // A panic in a step is a fault too: the loop must outlive it.
+            let outcome = catch_unwind(AssertUnwindSafe(|| tick.step(&inp)))
+                .unwrap_or_else(|p| Err(format!("internal error (please report): {}", panic_text(&*p))));
+            match outcome {
+                Ok((force, limited)) => {
+                    // Between two forces within the limit, so within it but for rounding.
+                    let out = clamp_norm(limit_rate(device_force, force, max_force_step), config.force_limit);
+                    if limited || out != force {
+                        stats.force_limited += 1;
+                    }
+                    device_force = out;
+                }
+                Err(e) => {
+                    // §10.2: zero the force at once (no ramp), hold at rest.
+                    tick.rest();
+                    device_force = Vec3::zeros();
+                    error = Some(e);
+                    fault_seq += 1;
+                    stats.faults += 1;
+                    halted.store(true, Ordering::Release);
+                }
             }
         }
-        let feedback = probe.feedback(&model, &state, from_update);
         let elapsed = t0.elapsed().as_secs_f64();
         durations[stats.steps as usize % WINDOW] = elapsed;
         filled = (filled + 1).min(WINDOW);
@@ -296,29 +571,36 @@ fn run(
             }
         }
         {
+            let (state, model) = (&tick.state, &tick.model);
             let frame = frame_tx.input_buffer_mut();
             frame.step = stats.steps;
             frame.time = state.time;
             for (dst, p) in frame.positions.iter_mut().zip(&state.positions) {
                 *dst = [p.x as f32, p.y as f32, p.z as f32];
             }
-            frame.feedback_force = feedback;
-            frame.contact = probe.contact_point(&state);
+            frame.feedback_force = device_force;
+            frame.contact = tick.probe.contact_point(state);
             frame.volume_deviation = state.volume / model.rest_volume - 1.0;
             frame.stats = stats;
-            if frame.error.is_none() {
+            frame.status = if error.is_some() { LoopStatus::Fault } else { LoopStatus::Running };
+            if frame.fault_seq != fault_seq {
                 frame.error = error.clone();
+                frame.fault_seq = fault_seq;
             }
         }
         frame_tx.publish();
-        // Sleep most of the remaining period, spin the last part.
+        // Park (stop() unparks) until 200 µs before the tick, spin the rest.
         let now = Instant::now();
         if next > now {
-            let remain = next - now;
-            if remain > Duration::from_micros(300) {
-                std::thread::sleep(remain - Duration::from_micros(200));
+            let wake = next - Duration::from_micros(200);
+            while running.load(Ordering::Acquire) {
+                let now = Instant::now();
+                if now + Duration::from_micros(100) >= wake {
+                    break;
+                }
+                std::thread::park_timeout(wake - now);
             }
-            while Instant::now() < next {
+            while running.load(Ordering::Relaxed) && Instant::now() < next {
                 std::hint::spin_loop();
             }
             next += period;
@@ -327,5 +609,5 @@ fn run(
             next = now + period;
         }
     }
-    state
+    tick.state
 }
