@@ -9,17 +9,25 @@ class Realtime(_core.CoreRealtime):
 
     Realtime(model, rate_hz=1000.0, radius=0.02, weights="runtime",
              coupling_stiffness=200.0, coupling_damping=0.5, tip_radius=0.008,
-             solver="direct-single", locality=1.0, tool="sphere")
+             solver="direct-single", locality=1.0, tool="sphere", force_limit=8.0,
+             force_rate_limit=1000.0)
 
     The default tool is a rigid sphere of radius `tip_radius` (a fingertip,
     8 mm) whose centre is the device point, in implicit contact with the
     surface (docs/model.md §14): the force is the tissue's. tool="patch" is
     the older spring-coupled patch probe (§9).
 
-    set_device(position) moves the tool (m); release() lifts it;
-    positions(), feedback_force() (N), contact_point(), stats() read the
-    newest step without blocking; stop() ends the loop and returns the
-    final (positions, velocities).
+    rate_hz must lie in [1, 20000] Hz. set_device(position) moves the tool
+    (m); release() lifts it; positions(), feedback_force() (N),
+    contact_point(), stats() read the newest step without blocking; stop()
+    ends the loop (at once, not after the period) and returns the final
+    (positions, velocities).
+
+    Safety (docs/model.md §10.1-10.2): the feedback force never exceeds
+    `force_limit` (N) nor changes faster than `force_rate_limit` (N/s). A
+    diverged or exploded state halts the loop: stats()["status"] is "fault",
+    stats()["error"] says why, the force is zero and `running` is False
+    until reset(), which brings it back to rest and resumes.
     """
 
     def __new__(cls, model, *args, **kwargs):

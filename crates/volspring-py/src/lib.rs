@@ -1,5 +1,6 @@
 //! Thin PyO3 bindings: numpy arrays in and out, every engine error turned
-//! into a Python `ValueError` with the engine's message, never a panic.
+//! into a Python exception with the engine's message (`ValueError` for bad
+//! input, `RuntimeError` for a solver that failed), never a panic.
 
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
@@ -491,7 +492,8 @@ impl PyModel {
             radius,
             locality,
             &mut w,
-        );
+        )
+        .map_err(to_py)?;
         Ok(w.into_pyarray(py))
     }
 
@@ -504,6 +506,8 @@ impl PyModel {
     }
 
     /// Static equilibrium under nodal `forces` (n,3) N; returns displacement (n,3) m.
+    /// RuntimeError if it does not converge or the equilibrium has exploded
+    /// (docs/model.md §8.5-8.6).
     #[pyo3(signature = (forces, weights=None, max_iterations=100, tolerance=1e-10))]
     fn solve_static<'py>(
         &self,
@@ -542,6 +546,8 @@ impl PyModel {
 struct PySimulation {
     model: std::sync::Arc<vs::Model>,
     state: vs::State,
+    /// Tells an exploded or inverted state after each step (§8.6).
+    check: vs::solver::StateCheck,
     dt: f64,
     integrator: String,
     settings: vs::ImplicitSettings,
@@ -582,9 +588,13 @@ impl PySimulation {
         if newton_iterations == 0 {
             return Err(PyValueError::new_err("newton_iterations must be >= 1"));
         }
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(PyValueError::new_err(format!("tolerance = {tolerance} must be positive and finite")));
+        }
         let state = vs::State::new(&model.inner).map_err(to_py)?;
         Ok(PySimulation {
             model: model.inner.clone(),
+            check: vs::solver::StateCheck::new(&model.inner),
             state,
             dt,
             integrator: integrator.to_string(),
@@ -633,9 +643,11 @@ impl PySimulation {
     }
 
     /// Advances `steps` time steps; returns the time reached, s.
+    /// RuntimeError if a step diverges or leaves an exploded or inverted
+    /// state (§8.6); `reset()` recovers.
     #[pyo3(signature = (steps=1))]
     fn step(&mut self, py: Python<'_>, steps: usize) -> PyResult<f64> {
-        let (model, state, dt, settings) = (&self.model, &mut self.state, self.dt, self.settings);
+        let (model, state, dt, settings, check) = (&self.model, &mut self.state, self.dt, self.settings, self.check);
         let implicit = self.integrator == "implicit";
         py.detach(|| -> vs::Result<()> {
             for _ in 0..steps {
@@ -644,6 +656,7 @@ impl PySimulation {
                 } else {
                     vs::step_symplectic(model, state, dt)?;
                 }
+                check.check(model, state)?;
             }
             Ok(())
         })
@@ -654,10 +667,11 @@ impl PySimulation {
     /// Median and per-step wall time of `steps` steps, for benchmarks: returns
     /// the list of step durations in seconds.
     fn time_steps(&mut self, py: Python<'_>, steps: usize) -> PyResult<Vec<f64>> {
-        let (model, state, dt, settings) = (&self.model, &mut self.state, self.dt, self.settings);
+        let (model, state, dt, settings, check) = (&self.model, &mut self.state, self.dt, self.settings, self.check);
         let implicit = self.integrator == "implicit";
         py.detach(|| -> vs::Result<Vec<f64>> {
-            let mut out = Vec::with_capacity(steps);
+            // Capped: a huge count must not abort on a capacity overflow.
+            let mut out = Vec::with_capacity(steps.min(1 << 20));
             for _ in 0..steps {
                 let t0 = std::time::Instant::now();
                 if implicit {
@@ -666,6 +680,7 @@ impl PySimulation {
                     vs::step_symplectic(model, state, dt)?;
                 }
                 out.push(t0.elapsed().as_secs_f64());
+                check.check(model, state)?;
             }
             Ok(out)
         })
@@ -731,23 +746,32 @@ impl PySimulation {
     }
 }
 
+fn stopped() -> PyErr {
+    PyRuntimeError::new_err("the real-time loop was stopped; start a new one")
+}
+
+fn status_name(s: vs::realtime::LoopStatus) -> &'static str {
+    match s {
+        vs::realtime::LoopStatus::Running => "running",
+        vs::realtime::LoopStatus::Fault => "fault",
+    }
+}
+
 /// The fixed-rate loop on its own thread (docs/model.md §10).
 #[pyclass(name = "CoreRealtime", module = "volspring._core", subclass)]
 struct PyRealtime {
     inner: Option<vs::realtime::Realtime>,
-    reset_generation: u64,
 }
 
 impl PyRealtime {
     fn rt(&mut self) -> PyResult<&mut vs::realtime::Realtime> {
-        self.inner.as_mut().ok_or_else(|| PyRuntimeError::new_err("the real-time loop was stopped; start a new one"))
+        self.inner.as_mut().ok_or_else(stopped)
     }
     fn send_with(&mut self, f: impl FnOnce(&mut vs::realtime::DeviceInput)) -> PyResult<()> {
         let rt = self.rt()?;
-        let mut inp = rt.last_input().clone();
+        let mut inp = *rt.last_input();
         f(&mut inp);
-        rt.send(inp);
-        Ok(())
+        rt.send(inp).map_err(to_py)
     }
 }
 
@@ -755,7 +779,9 @@ impl PyRealtime {
 impl PyRealtime {
     #[new]
     #[pyo3(signature = (model, rate_hz=1000.0, radius=0.02, weights="runtime", coupling_stiffness=200.0,
-                        coupling_damping=0.5, tip_radius=0.008, solver="direct-single", locality=1.0, tool="sphere"))]
+                        coupling_damping=0.5, tip_radius=0.008, solver="direct-single", locality=1.0, tool="sphere",
+                        force_limit=vs::realtime::DEFAULT_FORCE_LIMIT,
+                        force_rate_limit=vs::realtime::DEFAULT_FORCE_RATE_LIMIT))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -769,6 +795,8 @@ impl PyRealtime {
         solver: &str,
         locality: f64,
         tool: &str,
+        force_limit: f64,
+        force_rate_limit: f64,
     ) -> PyResult<Self> {
         let kind = parse(
             "tool",
@@ -799,13 +827,15 @@ impl PyRealtime {
             weights,
             radius,
             settings,
+            force_limit,
+            force_rate_limit,
         };
         let model = model.inner.clone();
         let mut rt = py.detach(|| vs::realtime::Realtime::start(model, None, config)).map_err(to_py)?;
-        let mut inp = rt.last_input().clone();
+        let mut inp = *rt.last_input();
         inp.locality = locality;
-        rt.send(inp);
-        Ok(PyRealtime { inner: Some(rt), reset_generation: 0 })
+        rt.send(inp).map_err(to_py)?;
+        Ok(PyRealtime { inner: Some(rt) })
     }
 
     /// Moves the device (tool tip) to `position` (3,), m.
@@ -841,14 +871,11 @@ impl PyRealtime {
         }
         self.send_with(|i| i.radius = radius)
     }
-    /// Back to rest (the loop keeps running).
+    /// Back to rest with the probe lifted, once (the loop keeps running);
+    /// leaves a fault (docs/model.md §10.2).
     fn reset(&mut self) -> PyResult<()> {
-        self.reset_generation += 1;
-        let g = self.reset_generation;
-        self.send_with(|i| {
-            i.reset_generation = g;
-            i.device = None
-        })
+        self.rt()?.reset();
+        Ok(())
     }
     /// Latest positions (n,3) float32 of one consistent step.
     fn positions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
@@ -877,6 +904,7 @@ impl PyRealtime {
         d.set_item("feedback_force", (f.feedback_force.x, f.feedback_force.y, f.feedback_force.z))?;
         d.set_item("contact", f.contact.map(|c| (c.x, c.y, c.z)))?;
         d.set_item("volume_deviation_percent", 100.0 * f.volume_deviation)?;
+        d.set_item("status", status_name(f.status))?;
         d.set_item("error", f.error)?;
         Ok(d)
     }
@@ -888,7 +916,10 @@ impl PyRealtime {
     fn contact_point(&mut self) -> PyResult<Option<(f64, f64, f64)>> {
         Ok(self.rt()?.latest().contact.map(|c| (c.x, c.y, c.z)))
     }
-    /// Loop timing: rate_hz, step_median_us, step_p99_us, step_max_us, overruns, steps, time.
+    /// Loop timing and health: rate_hz, step_median_us, step_p99_us, step_max_us,
+    /// overruns, steps, time, volume_deviation_percent, running, status
+    /// ("running" or "fault"), error (the fault's message or None), faults,
+    /// resets, force_limited (steps the force or rate limit cut).
     fn stats<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
         let rt = self.rt()?;
         let running = rt.is_running();
@@ -904,15 +935,43 @@ impl PyRealtime {
         d.set_item("time", f.time)?;
         d.set_item("volume_deviation_percent", 100.0 * f.volume_deviation)?;
         d.set_item("running", running)?;
+        d.set_item("status", status_name(f.status))?;
         d.set_item("error", f.error.clone())?;
+        d.set_item("faults", s.faults)?;
+        d.set_item("resets", s.resets)?;
+        d.set_item("force_limited", s.force_limited)?;
         Ok(d)
     }
+    /// The loop thread is alive and stepping: False after stop() and while
+    /// halted on a fault (stats()["status"] == "fault"; reset() resumes).
     #[getter]
     fn running(&self) -> bool {
         self.inner.as_ref().is_some_and(|r| r.is_running())
     }
+    /// Largest device (and tissue) force, N (docs/model.md §10.1).
+    #[getter]
+    fn force_limit(&self) -> PyResult<f64> {
+        Ok(self.inner.as_ref().ok_or_else(stopped)?.config.force_limit)
+    }
+    /// Largest change of the device force, N/s (docs/model.md §10.1).
+    #[getter]
+    fn force_rate_limit(&self) -> PyResult<f64> {
+        Ok(self.inner.as_ref().ok_or_else(stopped)?.config.force_rate_limit)
+    }
+    #[getter]
+    fn rate_hz(&self) -> PyResult<f64> {
+        Ok(self.inner.as_ref().ok_or_else(stopped)?.config.rate_hz)
+    }
     /// Stops the loop; returns the final positions (n,3) and velocities (n,3), float64.
+    /// Waits for the step under way only; Ctrl-C interrupts the wait (the
+    /// loop still ends, and a later stop() collects its state).
     fn stop<'py>(&mut self, py: Python<'py>) -> PyResult<Option<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)>> {
+        let Some(rt) = self.inner.as_ref() else { return Ok(None) };
+        rt.request_stop();
+        while !rt.is_finished() {
+            py.check_signals()?;
+            py.detach(|| std::thread::sleep(std::time::Duration::from_micros(200)));
+        }
         let Some(mut rt) = self.inner.take() else { return Ok(None) };
         let state = py.detach(move || rt.stop());
         Ok(state.map(|s| (to_array(py, &s.positions), to_array(py, &s.velocities))))
