@@ -321,3 +321,94 @@ fn realtime_setting_settles_to_the_static_equilibrium() {
     println!("realtime (frozen, 1 iteration) after 15 s: max |x - x_static| / max |u| = {rel:.2e}");
     assert!(rel < 1e-4, "{rel:e}");
 }
+
+/// A 10 cm sphere (radius 5 cm) on its lowest nodes, one node loaded by
+/// `load` N.
+fn loaded_sphere(e: f64, nu: f64, radius: f64) -> (Model, usize) {
+    let mesh = shapes::icosphere(3, radius);
+    let fixed = mesh.vertices.iter().map(|v| [v.z < -0.8 * radius; 3]).collect();
+    let model = Model::new(mesh, Material::new(e, nu, 0.5).unwrap(), ModelOptions { fixed, ..Default::default() }).unwrap();
+    let top = (0..model.n_nodes()).max_by(|&a, &b| model.rest_positions()[a].z.total_cmp(&model.rest_positions()[b].z)).unwrap();
+    (model, top)
+}
+
+fn static_compliance(model: &Model, node: usize, load: f64) -> f64 {
+    let mut f = vec![Vec3::zeros(); model.n_nodes()];
+    f[node].z = -load;
+    let mut st = State::new(model).unwrap();
+    st.set_external_force(&f).unwrap();
+    solve_static(model, &mut st, 100, 1e-10).unwrap_or_else(|e| panic!("load {load:e} N: {e}"));
+    (st.positions[node] - model.rest_positions()[node]).norm() / load
+}
+
+#[test]
+fn static_solve_converges_at_any_load_scale_and_is_linear_there() {
+    // Regression: an absolute residual test below rounding failed ("the
+    // load may be too large") for 1e-6 N on a 10 cm sphere, for E = 1e12 Pa,
+    // nu = 0.499999 and a 10 um body. Small loads are the linear regime:
+    // the displacement per newton must not depend on the load.
+    for (e, nu, radius) in [(3000.0, 0.45, 0.05), (1e12, 0.45, 0.05), (3000.0, 0.499999, 0.05), (3000.0, 0.45, 5e-6)] {
+        let (model, top) = loaded_sphere(e, nu, radius);
+        // The load of a 0.1% strain on this body: sigma A ~ 1e-3 E r².
+        let unit = 1e-3 * e * radius * radius;
+        let reference = static_compliance(&model, top, 1e-3 * unit);
+        assert!(reference.is_finite() && reference > 0.0);
+        // Down to a strain of 1e-12, still thousands of ulps of the coordinates.
+        for scale in [1e-4, 1e-6, 1e-9] {
+            let c = static_compliance(&model, top, scale * unit);
+            assert!((c / reference - 1.0).abs() < 1e-3, "E {e:e} nu {nu} r {radius:e} load {:e}: {c:e} vs {reference:e}", scale * unit);
+        }
+    }
+}
+
+#[test]
+fn static_solve_refuses_an_exploded_equilibrium_and_bad_settings() {
+    // Regression: 100 N on one node of a 10 cm sphere moved it 1.7 m without a word.
+    let (model, top) = loaded_sphere(3000.0, 0.45, 0.05);
+    let mut f = vec![Vec3::zeros(); model.n_nodes()];
+    f[top].z = -100.0;
+    let mut st = State::new(&model).unwrap();
+    st.set_external_force(&f).unwrap();
+    let e = solve_static(&model, &mut st, 100, 1e-10).unwrap_err().to_string();
+    assert!(e.contains("exploded") && e.contains("rest radius"), "{e}");
+    // 1 N is a physical 1.6 cm and passes.
+    f[top].z = -1.0;
+    st.reset(&model);
+    st.set_external_force(&f).unwrap();
+    solve_static(&model, &mut st, 100, 1e-10).unwrap();
+    for (it, tol) in [(0, 1e-10), (10, 0.0), (10, f64::NAN), (10, 1.0)] {
+        let e = solve_static(&model, &mut st, it, tol).unwrap_err();
+        assert!(matches!(e, volspring::Error::Input(_)), "{it} {tol}: {e}");
+    }
+}
+
+#[test]
+fn state_check_tells_exploded_and_inverted_states_from_rigid_motion() {
+    use volspring::solver::StateCheck;
+    let (model, _) = loaded_sphere(3000.0, 0.45, 0.05);
+    let check = StateCheck::new(&model);
+    assert!((check.rest_radius - 0.05).abs() < 1e-9);
+    let mut st = State::new(&model).unwrap();
+    check.check(&model, &st).unwrap();
+    // Rigid motion is not an explosion: moved 10 m and turned half a turn.
+    for x in st.positions.iter_mut() {
+        *x = Vec3::new(-x.x, -x.y, x.z) + Vec3::new(10.0, 0.0, -3.0);
+    }
+    st.volume = volspring::geometry::enclosed_volume(&st.positions, &model.mesh.triangles);
+    check.check(&model, &st).unwrap();
+    // Turned inside out (mirrored): the volume changes sign.
+    st.positions = model.rest_positions().iter().map(|x| Vec3::new(-x.x, x.y, x.z)).collect();
+    st.volume = volspring::geometry::enclosed_volume(&st.positions, &model.mesh.triangles);
+    assert!(check.check(&model, &st).unwrap_err().to_string().contains("inside out"));
+    // Blown up by 20% in each direction: +73% volume.
+    st.positions = model.rest_positions().iter().map(|x| 1.2 * x).collect();
+    st.volume = volspring::geometry::enclosed_volume(&st.positions, &model.mesh.triangles);
+    assert!(check.check(&model, &st).unwrap_err().to_string().contains("volume changed by +72.8%"));
+    // One node 3 radii out: a spike that hardly changes the volume.
+    st.positions = model.rest_positions().to_vec();
+    st.positions[7] *= 3.0;
+    st.volume = volspring::geometry::enclosed_volume(&st.positions, &model.mesh.triangles);
+    assert!(check.check(&model, &st).unwrap_err().to_string().contains("node 7"));
+    st.positions[7].x = f64::NAN;
+    assert!(check.check(&model, &st).unwrap_err().to_string().contains("non-finite"));
+}
