@@ -1,0 +1,136 @@
+//! Property test of the real-time loop (docs/model.md §10): seeded random
+//! device paths with teleports, NaN and huge positions, random resets and
+//! setter calls. Whatever comes in, the loop never panics, never publishes
+//! a NaN, and never a device force above its limits.
+//!
+//! CI runs `CASES` seeds of `ACTIONS` actions each (about 2 s); set
+//! `VOLSPRING_PROPERTY_CASES` for a longer run.
+
+mod common;
+
+use common::Rng;
+use std::sync::Arc;
+use std::time::Duration;
+use volspring::realtime::{Frame, LoopStatus, Realtime, RealtimeConfig, WeightsMode};
+use volspring::*;
+
+const CASES: u64 = 4;
+const ACTIONS: usize = 250;
+
+fn model(e: f64) -> Model {
+    let mesh = shapes::cube(5, 0.1);
+    let fixed: Vec<[bool; 3]> = mesh.vertices.iter().map(|v| [v.z < -0.0499; 3]).collect();
+    let opts = ModelOptions { fixed, gravity: Vec3::new(0.0, 0.0, -9.81), ..Default::default() };
+    Model::new(mesh, Material::new(e, 0.45, 0.2).unwrap(), opts).unwrap()
+}
+
+/// A position a hand, a glitch or a hostile client might send, m.
+fn random_position(rng: &mut Rng) -> Vec3 {
+    match (rng.uniform() * 10.0) as u32 {
+        0 => Vec3::new(f64::NAN, 0.0, 0.0),
+        1 => Vec3::new(0.0, f64::INFINITY, 0.0),
+        2 => 1e300 * rng.vec3(),
+        3 => 10.0 * rng.vec3(),
+        4 => Vec3::new(0.0, 0.0, 0.05 - 9.0),
+        // Near the top face, pressed in up to 4 cm.
+        _ => Vec3::new(0.03 * rng.signed(), 0.03 * rng.signed(), 0.05 - 0.04 * rng.uniform() + 0.005),
+    }
+}
+
+fn assert_sane(f: &Frame, prev: &Frame, config: &RealtimeConfig, what: &str) {
+    let limit = config.force_limit;
+    let m = f.feedback_force.norm();
+    assert!(m.is_finite() && m <= limit, "{what}: force {:?} N", f.feedback_force);
+    assert!(f.positions.iter().all(|p| p.iter().all(|c| c.is_finite())), "{what}: NaN position");
+    assert!(f.volume_deviation.is_finite() && f.time.is_finite(), "{what}");
+    assert!(f.step >= prev.step, "{what}: frames go forward");
+    let jump = (f.feedback_force - prev.feedback_force).norm();
+    // Faults drop the force at once (to zero); anything else keeps to the rate.
+    if f.status == LoopStatus::Running && f.stats.faults == prev.stats.faults {
+        let bound = config.force_rate_limit / config.rate_hz * (f.step - prev.step) as f64;
+        assert!(jump <= bound * (1.0 + 1e-9) + 1e-12, "{what}: force jumped {jump} N in {} steps", f.step - prev.step);
+    } else if f.status == LoopStatus::Fault {
+        assert_eq!(f.feedback_force, Vec3::zeros(), "{what}: a fault zeroes the force");
+        assert!(f.error.is_some(), "{what}: a fault says why");
+    }
+    if let Some(e) = &f.error {
+        assert!(!e.contains("internal error"), "{what}: the loop caught a panic: {e}");
+    }
+}
+
+/// (faults, resets, force-limited steps) the case went through.
+fn run_case(seed: u64) -> (u64, u64, u64) {
+    let mut rng = Rng::new(seed);
+    // Soft to stiff; 1 Pa explodes under the probe and exercises faults.
+    let e = [1.0, 300.0, 3000.0, 30000.0][(seed % 4) as usize];
+    let model = Arc::new(model(e));
+    // The case: E = 1 Pa under a 1e9 N/m coupling.
+    let stiffness = if e < 10.0 { 1e9 } else { 200.0 };
+    let config = RealtimeConfig {
+        rate_hz: 2000.0,
+        probe: volspring::interaction::Probe { stiffness, ..Default::default() },
+        force_limit: 1.0 + 9.0 * rng.uniform(),
+        force_rate_limit: 100.0 + 2000.0 * rng.uniform(),
+        ..Default::default()
+    };
+    let mut rt = Realtime::start(model, None, config).unwrap();
+    let mut prev = rt.latest().clone();
+    let mut requested = 0u64;
+    for k in 0..ACTIONS {
+        let what = format!("seed {seed} action {k}");
+        let mut inp = *rt.last_input();
+        let r = rng.uniform();
+        if r < 0.55 {
+            let p = random_position(&mut rng);
+            inp.device = Some(p);
+            let finite = p.iter().all(|c| c.is_finite());
+            assert_eq!(rt.send(inp).is_ok(), finite, "{what}: a non-finite device is refused");
+        } else if r < 0.62 {
+            inp.device = None;
+            rt.send(inp).unwrap();
+        } else if r < 0.65 {
+            rt.reset();
+            requested += 1;
+        } else if r < 0.78 {
+            inp.radius = [0.0, -1.0, f64::NAN, 0.001, 0.02, 1.0][(rng.uniform() * 6.0) as usize];
+            let ok = inp.radius > 0.0;
+            assert_eq!(rt.send(inp).is_ok(), ok, "{what}: radius {}", inp.radius);
+        } else if r < 0.86 {
+            inp.locality = [-0.5, 5.0, f64::NAN, 0.0, 0.3, 1.0][(rng.uniform() * 6.0) as usize];
+            let ok = (0.0..=1.0).contains(&inp.locality);
+            assert_eq!(rt.send(inp).is_ok(), ok, "{what}: locality {}", inp.locality);
+        } else if r < 0.93 {
+            inp.weights = if rng.uniform() < 0.5 { WeightsMode::Uniform } else { WeightsMode::Runtime };
+            rt.send(inp).unwrap();
+        } else {
+            // A stale copy of an old input, as the old setters sent: must
+            // not replay a reset.
+            inp.reset_generation = 0;
+            rt.send(inp).unwrap();
+        }
+        std::thread::sleep(Duration::from_micros((rng.uniform() * 3000.0) as u64));
+        let f = rt.latest().clone();
+        assert_sane(&f, &prev, &config, &what);
+        // Resets asked for in a burst may merge into one, never multiply.
+        assert!(f.stats.resets <= requested, "{what}: {} resets for {requested} asked", f.stats.resets);
+        prev = f;
+    }
+    assert!(!rt.is_finished(), "seed {seed}: the loop thread ended (a panic?)");
+    let s = rt.latest().stats;
+    let state = rt.stop().expect("the loop hands back its state");
+    assert!(state.is_finite());
+    eprintln!("seed {seed} (E = {e} Pa): {} steps, {} faults, {} resets, {} force-limited", s.steps, s.faults, s.resets, s.force_limited);
+    (s.faults, s.resets, s.force_limited)
+}
+
+#[test]
+fn the_loop_survives_random_device_paths_resets_and_setters() {
+    let cases = std::env::var("VOLSPRING_PROPERTY_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(CASES);
+    let mut seen = (0, 0, 0);
+    for seed in 1..=cases {
+        let (f, r, l) = run_case(seed);
+        seen = (seen.0 + f, seen.1 + r, seen.2 + l);
+    }
+    // The paths under test were taken: faults, resets and the force limits.
+    assert!(seen.0 > 0 && seen.1 > 0 && seen.2 > 0, "{seen:?}");
+}
