@@ -116,3 +116,231 @@ def test_bad_inputs_are_clear_errors(breast_model):
             rt.set_device((float("nan"), 0.0, 0.0))
         with pytest.raises(ValueError, match="radius"):
             rt.set_radius(-1.0)
+
+
+# --------------------------------------------------------------------------- hardening (issue 9)
+
+def _soft_breast(E):
+    """The breast without gravity: at rest it stays at rest, so a state that
+    moves after a reset was moved by the loop, not by its own sag."""
+    mesh = vs.shapes.breast()
+    return vs.Model(mesh, vs.Material(E=E, nu=0.45, mass=0.5), fixed=vs.shapes.base_nodes(mesh))
+
+
+def _wait_for(pred, timeout=10.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+ABOVE = (0.01, -0.036, 0.09)  # above the lower pole, touching nothing
+
+
+@pytest.mark.parametrize("setter", [
+    lambda rt, k: rt.set_device(ABOVE),
+    lambda rt, k: rt.release(),
+    lambda rt, k: rt.set_radius(0.02 + 0.001 * (k % 3)),
+    lambda rt, k: rt.set_weights_mode("uniform" if k % 2 else "runtime"),
+    lambda rt, k: rt.set_locality(0.5 + 0.1 * (k % 3)),
+], ids=["set_device", "release", "set_radius", "set_weights_mode", "set_locality"])
+def test_setters_after_one_reset_do_not_reset_again(breast_model, setter):
+    # Regression: each setter copied a stale input slot that still held the
+    # reset, so after one reset() every later setter reset the simulation.
+    with vs.Realtime(breast_model) as rt:
+        assert _wait_for(lambda: rt.frame()["step"] > 20)
+        rt.reset()
+        time.sleep(0.05)
+        f0 = rt.frame()
+        for k in range(20):
+            setter(rt, k)
+            time.sleep(0.005)
+        f1 = rt.frame()
+        stats = rt.stats()
+    # Simulated time runs on with the steps: no reset in between.
+    assert f1["step"] > f0["step"]
+    assert f1["time"] - f0["time"] == pytest.approx((f1["step"] - f0["step"]) / 1000.0, abs=1e-9)
+    assert stats["resets"] == 1
+
+
+def test_an_exploded_state_is_a_fault_with_zero_force_and_reset_recovers():
+    # Regression: E = 1 Pa under the probe moved nodes metres and read a
+    # volume of -199.8% with error=None; a failed step halted the loop for
+    # good with reset() doing nothing and a 1,790 N force.
+    model = _soft_breast(E=1.0)
+    rest = model.rest_positions
+    with vs.Realtime(model, coupling_stiffness=1e9) as rt:
+        rt.set_device((0.01, -0.036, 0.0503 - 0.03))
+        assert _wait_for(lambda: rt.stats()["status"] == "fault"), rt.stats()
+        st = rt.stats()
+        assert "exploded" in st["error"]
+        assert st["faults"] == 1 and not rt.running
+        assert rt.feedback_force() == (0.0, 0.0, 0.0)
+        # Halted at rest: the device is ignored until reset().
+        rt.set_device((0.01, -0.036, 0.0503 - 0.03))
+        time.sleep(0.05)
+        assert rt.feedback_force() == (0.0, 0.0, 0.0)
+        assert np.abs(rt.positions() - rest).max() < 1e-6
+        rt.reset()
+        assert _wait_for(lambda: rt.stats()["status"] == "running")
+        s0 = rt.stats()
+        assert _wait_for(lambda: rt.stats()["steps"] > s0["steps"] + 20)
+        st = rt.stats()
+        assert st["error"] is None and rt.running and st["time"] > 0.0
+        # No force left on the tissue: a body with no load stays at rest.
+        assert np.abs(rt.positions() - rest).max() < 1e-6
+
+
+@pytest.mark.parametrize("depth", [0.2, 9.0])
+def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, depth):
+    # Regression: a 20 cm teleport gave 10-30 N, 9 m inside 490-1,790 N.
+    p0 = np.array([0.01, -0.036, 0.0503])
+    with vs.Realtime(breast_model) as rt:
+        assert rt.force_limit == 8.0 and rt.force_rate_limit == 1000.0
+        rt.set_device(tuple(p0))
+        time.sleep(0.05)
+        rt.set_device(tuple(p0 - [0.0, 0.0, depth]))
+        samples = []
+        for _ in range(200):
+            f = rt.frame()
+            samples.append((f["step"], np.array(f["feedback_force"])))
+            time.sleep(0.002)
+        st = rt.stats()
+    steps = np.array([s for s, _ in samples])
+    forces = np.array([f for _, f in samples])
+    assert np.isfinite(forces).all()
+    mags = np.linalg.norm(forces, axis=1)
+    assert mags.max() <= 8.0, mags.max()
+    # The limit is reached (the press is far past it) but not in one step.
+    assert mags.max() > 7.9
+    jumps = np.linalg.norm(np.diff(forces, axis=0), axis=1)
+    assert (jumps <= 1.0 * np.diff(steps) + 1e-9).all(), (jumps / np.maximum(np.diff(steps), 1)).max()
+    assert st["force_limited"] > 0 and st["status"] == "running"
+
+
+def test_force_limits_are_configurable_and_checked(breast_model):
+    p0 = np.array([0.01, -0.036, 0.0503])
+    with vs.Realtime(breast_model, force_limit=2.0, force_rate_limit=100.0) as rt:
+        rt.set_device(tuple(p0 - [0.0, 0.0, 0.2]))
+        samples = [(rt.frame()["step"], np.array(rt.frame()["feedback_force"])) for _ in range(1)]
+        for _ in range(100):
+            time.sleep(0.003)
+            f = rt.frame()
+            samples.append((f["step"], np.array(f["feedback_force"])))
+    forces = np.array([f for _, f in samples])
+    steps = np.array([s for s, _ in samples])
+    assert np.linalg.norm(forces, axis=1).max() <= 2.0
+    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= 0.1 * np.diff(steps) + 1e-9).all()
+    for bad in [dict(force_limit=0.0), dict(force_limit=float("nan")), dict(force_rate_limit=-1.0),
+                dict(force_rate_limit=float("inf"))]:
+        with pytest.raises(ValueError, match="force"):
+            vs.Realtime(breast_model, **bad)
+
+
+def test_stop_does_not_wait_for_the_period(breast_model):
+    # Regression: stop() slept out the period (19.5 s at 0.05 Hz). At the
+    # slowest rate accepted, 1 Hz, stop() 0.2 s after start came back only
+    # after the rest of the period, 0.8 s; it now wakes the loop. (This is a
+    # behaviour, not a speed: the bound is half the period.)
+    rt = vs.Realtime(breast_model, rate_hz=1.0)
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    x, v = rt.stop()
+    assert time.monotonic() - t0 < 0.5
+    assert np.isfinite(x).all() and not rt.running
+
+
+@pytest.mark.parametrize("rate", [0.05, 0.0, -5.0, 1e5, float("nan"), float("inf")])
+def test_rates_outside_1_hz_to_20_khz_are_refused(breast_model, rate):
+    with pytest.raises(ValueError, match=r"rate_hz .* must lie in \[1, 20000\]"):
+        vs.Realtime(breast_model, rate_hz=rate)
+
+
+def test_every_setter_refuses_bad_values_with_value_error(breast_model):
+    with vs.Realtime(breast_model) as rt:
+        for call in [lambda: rt.set_device((float("nan"), 0.0, 0.0)), lambda: rt.set_device((0.0, float("inf"), 0.0)),
+                     lambda: rt.set_radius(0.0), lambda: rt.set_radius(float("nan")),
+                     lambda: rt.set_locality(5.0), lambda: rt.set_locality(float("nan")),
+                     lambda: rt.set_weights_mode("bogus")]:
+            with pytest.raises(ValueError):
+                call()
+        assert rt.stats()["resets"] == 0 and rt.stats()["status"] == "running"
+
+
+def test_runtime_weights_refuse_nan_and_out_of_range_inputs(breast_model):
+    p, f = (0.01, -0.036, 0.0503), (0.0, 0.0, -1.0)
+    for args, match in [((p, (float("nan"), 0.0, -1.0), 0.02, 1.0), "force"),
+                        (((float("nan"), 0.0, 0.0), f, 0.02, 1.0), "point"),
+                        ((p, f, 0.02, 5.0), "locality"), ((p, f, 0.02, -0.1), "locality"),
+                        ((p, f, 0.02, float("nan")), "locality"), ((p, f, 0.0, 1.0), "radius")]:
+        with pytest.raises(ValueError, match=match):
+            breast_model.runtime_weights(*args)
+    for scale in [1e-300, 1.0, 1e300]:
+        w = breast_model.runtime_weights(p, (0.0, 0.0, -scale), 0.02, 1.0)
+        assert np.isfinite(w).all() and (w >= 0).all()
+        assert w.sum() == pytest.approx(breast_model.n_nodes, rel=1e-9)
+        assert w.max() > 1.0
+
+
+def test_simulation_and_solve_static_say_when_the_state_explodes():
+    # Regression: 100 N on one node of a 10 cm sphere moved it 1.7 m
+    # without a word; E = 1 Pa dynamics left the body exploded silently.
+    mesh = vs.shapes.icosphere(3, 0.05)
+    x = mesh.vertices
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    f = np.zeros((model.n_nodes, 3))
+    f[np.argmax(x[:, 2]), 2] = -1.0
+    u = model.solve_static(f)  # 1 N: a physical 1.6 cm
+    assert 0.005 < np.abs(u).max() < 0.05
+    f *= 100.0
+    with pytest.raises(RuntimeError, match="exploded"):
+        model.solve_static(f)
+    soft = vs.Model(mesh, vs.Material(E=1.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    sim = vs.Simulation(soft, dt=0.01)
+    sim.apply_forces(f)
+    with pytest.raises(RuntimeError, match="exploded"):
+        sim.step(200)
+    sim.reset()
+    sim.apply_forces(np.zeros_like(f))
+    sim.step(5)
+    assert np.abs(sim.displacements).max() < 1e-9
+
+
+def test_solve_static_converges_for_small_loads_linearly():
+    # Regression: 1e-6 N and below on a 10 cm sphere failed with "the load
+    # may be too large": the residual test sat below rounding.
+    mesh = vs.shapes.icosphere(3, 0.05)
+    x = mesh.vertices
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    f = np.zeros((model.n_nodes, 3))
+    f[np.argmax(x[:, 2]), 2] = -1.0
+    ref = np.abs(model.solve_static(1e-3 * f)).max() / 1e-3
+    for F in [1e-4, 1e-6, 1e-9, 1e-12]:
+        u = np.abs(model.solve_static(F * f)).max() / F
+        assert u == pytest.approx(ref, rel=1e-3), F
+
+
+def test_binding_errors_are_value_or_runtime_errors_never_panics(breast_model):
+    # A panic would surface as pyo3's PanicException, a BaseException that
+    # `except Exception` does not catch: every bad input must be an Exception.
+    f = np.zeros((breast_model.n_nodes, 3))
+    for call, exc in [(lambda: breast_model.solve_static(f, max_iterations=0), ValueError),
+                      (lambda: breast_model.solve_static(f, tolerance=float("nan")), ValueError),
+                      (lambda: breast_model.solve_static(f, tolerance=2.0), ValueError),
+                      (lambda: breast_model.solve_static(f, weights=np.ones(3)), ValueError),
+                      (lambda: vs.Simulation(breast_model, tolerance=-1.0), ValueError),
+                      (lambda: vs.Simulation(breast_model, dt=float("nan")), ValueError),
+                      (lambda: vs.Realtime(breast_model, coupling_stiffness=float("nan")), ValueError),
+                      (lambda: vs.Realtime(breast_model, locality=5.0), ValueError),
+                      (lambda: vs.Realtime(breast_model, solver="bogus"), ValueError)]:
+        with pytest.raises(exc):
+            call()
+    rt = vs.Realtime(breast_model)
+    rt.stop()
+    for call in [rt.reset, rt.release, rt.stats, rt.frame, lambda: rt.set_device((0, 0, 0)),
+                 lambda: rt.force_limit]:
+        with pytest.raises(RuntimeError, match="stopped"):
+            call()
+    assert rt.stop() is not None  # the wrapper keeps the final state
