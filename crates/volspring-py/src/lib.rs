@@ -541,6 +541,18 @@ impl PyModel {
     }
 }
 
+/// An explicit step that explodes is almost always a step above its
+/// stability limit (docs/stability.md): say so, as its NaN check does.
+fn explicit_hint(e: Error, implicit: bool, dt: f64) -> Error {
+    match e {
+        Error::Solver(m) if !implicit => Error::Solver(format!(
+            "the explicit step diverged: dt = {dt} s is above its stability limit; use the implicit \
+             integrator or a smaller dt ({m})"
+        )),
+        e => e,
+    }
+}
+
 /// A simulation: a model and a mutable state advanced by a solver.
 #[pyclass(name = "CoreSimulation", module = "volspring._core", subclass)]
 struct PySimulation {
@@ -656,7 +668,7 @@ impl PySimulation {
                 } else {
                     vs::step_symplectic(model, state, dt)?;
                 }
-                check.check(model, state)?;
+                check.check(model, state).map_err(|e| explicit_hint(e, implicit, dt))?;
             }
             Ok(())
         })
@@ -680,7 +692,7 @@ impl PySimulation {
                     vs::step_symplectic(model, state, dt)?;
                 }
                 out.push(t0.elapsed().as_secs_f64());
-                check.check(model, state)?;
+                check.check(model, state).map_err(|e| explicit_hint(e, implicit, dt))?;
             }
             Ok(out)
         })
