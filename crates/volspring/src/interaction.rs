@@ -47,9 +47,9 @@ pub const DEFAULT_LOCALITY: f64 = 1.0;
 
 ///
 /// Inputs are checked (a NaN force gave NaN weights, an unclamped locality
-/// negative ones): `point` and `force` finite (N, m), `radius` finite and
-/// > 0 (m), `locality` in [0, 1]; otherwise `Error::Input` and `out` is
-/// left as it was. The force direction is taken after scaling by its
+/// negative ones): `point` (m) and `force` (N) finite, `radius` (m) finite
+/// and positive, `locality` in [0, 1]; otherwise `Error::Input` and `out`
+/// is left as it was. The force direction is taken after scaling by its
 /// largest component, so neither 1e-300 N nor 1e300 N under- or overflows.
 pub fn runtime_weights(
     model: &Model,

@@ -360,7 +360,7 @@ fn limit_rate(prev: Vec3, target: Vec3, max_step: f64) -> Vec3 {
 fn bound_device(p: Vec3, centre: Vec3, reach: f64) -> Vec3 {
     let d = p - centre;
     let a = d.amax();
-    if !(a > 0.0) {
+    if a == 0.0 {
         return p;
     }
     let unit = d / a;

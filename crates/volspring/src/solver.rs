@@ -544,10 +544,11 @@ fn max_radius(x: &[Vec3]) -> (f64, usize) {
     let c = x.iter().sum::<Vec3>() / x.len().max(1) as f64;
     let mut best = (0.0f64, 0usize);
     for (i, p) in x.iter().enumerate() {
+        // A NaN position counts as infinitely far (a NaN compares false).
         let d = (p - c).norm_squared();
-        // `!(d <= best)` is true for NaN: report it as infinitely far.
-        if !(d <= best.0) {
-            best = (if d.is_nan() { f64::INFINITY } else { d }, i);
+        let d = if d.is_nan() { f64::INFINITY } else { d };
+        if d > best.0 {
+            best = (d, i);
         }
     }
     (best.0.sqrt(), best.1)
