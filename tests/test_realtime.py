@@ -124,7 +124,7 @@ def _soft_breast(E):
     """The breast without gravity: at rest it stays at rest, so a state that
     moves after a reset was moved by the loop, not by its own sag."""
     mesh = vs.shapes.breast()
-    return vs.Model(mesh, vs.Material(E=E, nu=0.45, mass=0.5), fixed=vs.shapes.base_nodes(mesh))
+    return vs.Model(mesh, vs.Material(E=E, nu=0.45, mass=0.5), fixed=vs.shapes.base_nodes(mesh), scheme="B")
 
 
 def _wait_for(pred, timeout=10.0):
@@ -284,20 +284,21 @@ def test_runtime_weights_refuse_nan_and_out_of_range_inputs(breast_model):
         assert w.max() > 1.0
 
 
-def test_simulation_and_solve_static_say_when_the_state_explodes():
+@pytest.mark.parametrize("scheme", ["B", "solid"])
+def test_simulation_and_solve_static_say_when_the_state_explodes(scheme):
     # Regression: 100 N on one node of a 10 cm sphere moved it 1.7 m
     # without a word; E = 1 Pa dynamics left the body exploded silently.
     mesh = vs.shapes.icosphere(3, 0.05)
     x = mesh.vertices
-    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04, scheme=scheme)
     f = np.zeros((model.n_nodes, 3))
     f[np.argmax(x[:, 2]), 2] = -1.0
-    u = model.solve_static(f)  # 1 N: a physical 1.6 cm
-    assert 0.005 < np.abs(u).max() < 0.05
+    u = model.solve_static(f)  # 1 N: 1.6 cm (B), 5.3 cm (solid), no alarm
+    assert 0.005 < np.abs(u).max() < 0.1
     f *= 100.0
     with pytest.raises(RuntimeError, match="exploded"):
         model.solve_static(f)
-    soft = vs.Model(mesh, vs.Material(E=1.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    soft = vs.Model(mesh, vs.Material(E=1.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04, scheme=scheme)
     sim = vs.Simulation(soft, dt=0.01)
     sim.apply_forces(f)
     with pytest.raises(RuntimeError, match="exploded"):
@@ -308,12 +309,13 @@ def test_simulation_and_solve_static_say_when_the_state_explodes():
     assert np.abs(sim.displacements).max() < 1e-9
 
 
-def test_solve_static_converges_for_small_loads_linearly():
+@pytest.mark.parametrize("scheme", ["B", "solid"])
+def test_solve_static_converges_for_small_loads_linearly(scheme):
     # Regression: 1e-6 N and below on a 10 cm sphere failed with "the load
     # may be too large": the residual test sat below rounding.
     mesh = vs.shapes.icosphere(3, 0.05)
     x = mesh.vertices
-    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04)
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=x[:, 2] < -0.04, scheme=scheme)
     f = np.zeros((model.n_nodes, 3))
     f[np.argmax(x[:, 2]), 2] = -1.0
     ref = np.abs(model.solve_static(1e-3 * f)).max() / 1e-3
@@ -344,3 +346,20 @@ def test_binding_errors_are_value_or_runtime_errors_never_panics(breast_model):
         with pytest.raises(RuntimeError, match="stopped"):
             call()
     assert rt.stop() is not None  # the wrapper keeps the final state
+
+
+def test_the_loop_runs_the_solid_model_with_one_row_per_surface_vertex():
+    # The solid (the default model) has interior nodes; the loop's arrays,
+    # like Model's and Simulation's, show the surface vertices only, and its
+    # limits hold the same way.
+    mesh = vs.shapes.cube(4, 0.1)
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.2), fixed=mesh.vertices[:, 2] < -0.0499)
+    assert model.scheme == "solid" and model.n_points > model.n_nodes
+    with vs.Realtime(model, force_limit=0.5) as rt:
+        rt.set_device((0.0, 0.0, 0.05 - 0.05))
+        assert _wait_for(lambda: rt.stats()["steps"] > 50)
+        f = rt.frame()
+        assert rt.positions().shape == f["positions"].shape == (model.n_nodes, 3)
+        assert np.linalg.norm(f["feedback_force"]) <= 0.5 and f["status"] == "running"
+    x, v = rt.final_state
+    assert x.shape == v.shape == (model.n_nodes, 3)

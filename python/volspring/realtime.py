@@ -34,21 +34,27 @@ class Realtime(_core.CoreRealtime):
         self = super().__new__(cls, model, *args, **kwargs)
         self.model = model
         self.final_state = None
+        # Like Model and Simulation, one row per surface vertex: the solid
+        # model's interior nodes stay inside the engine (docs/api.md).
+        self._ns = getattr(model, "n_surface", None)
         return self
 
     def __init__(self, *args, **kwargs):
         pass
 
     def positions(self):
-        """Surface positions of the newest step, float32 (n,3), m."""
-        p = super().positions()
-        ns = getattr(self.model, "n_surface", len(p))
-        return p[:ns]
+        """Newest positions, (n,3) float32, one row per surface vertex, m."""
+        return super().positions()[: self._ns]
+
+    def frame(self):
+        f = super().frame()
+        f["positions"] = f["positions"][: self._ns]
+        return f
 
     def stop(self):
         out = super().stop()
         if out is not None:
-            self.final_state = out
+            self.final_state = (out[0][: self._ns], out[1][: self._ns])
         return self.final_state
 
     def __enter__(self):

@@ -14,14 +14,24 @@ use std::time::Duration;
 use volspring::realtime::{Frame, LoopStatus, Realtime, RealtimeConfig, WeightsMode};
 use volspring::*;
 
-const CASES: u64 = 4;
+const CASES: u64 = 6;
 const ACTIONS: usize = 250;
 
-fn model(e: f64) -> Model {
+/// A 10 cm cube on its bottom face under gravity: the surface model
+/// (Scheme B), or with `solid` the tetrahedral one (§13).
+fn model(e: f64, solid: bool) -> Model {
+    let material = Material::new(e, 0.45, 0.2).unwrap();
+    let bottom = |v: &Vec3| [v.z < -0.0499; 3];
+    if solid {
+        let (points, tets, surface, ns) = shapes::box_solid([0.1; 3], [4; 3]);
+        let fixed = points.iter().map(bottom).collect();
+        let opts = ModelOptions { fixed, gravity: Vec3::new(0.0, 0.0, -9.81), ..Default::default() };
+        return Model::solid(points, tets, surface, ns, material, opts).unwrap();
+    }
     let mesh = shapes::cube(5, 0.1);
-    let fixed: Vec<[bool; 3]> = mesh.vertices.iter().map(|v| [v.z < -0.0499; 3]).collect();
+    let fixed = mesh.vertices.iter().map(bottom).collect();
     let opts = ModelOptions { fixed, gravity: Vec3::new(0.0, 0.0, -9.81), ..Default::default() };
-    Model::new(mesh, Material::new(e, 0.45, 0.2).unwrap(), opts).unwrap()
+    Model::new(mesh, material, opts).unwrap()
 }
 
 /// A position a hand, a glitch or a hostile client might send, m.
@@ -63,7 +73,8 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
     let mut rng = Rng::new(seed);
     // Soft to stiff; 1 Pa explodes under the probe and exercises faults.
     let e = [1.0, 300.0, 3000.0, 30000.0][(seed % 4) as usize];
-    let model = Arc::new(model(e));
+    let solid = matches!(seed % 6, 0 | 5);
+    let model = Arc::new(model(e, solid));
     // The case: E = 1 Pa under a 1e9 N/m coupling.
     let stiffness = if e < 10.0 { 1e9 } else { 200.0 };
     let config = RealtimeConfig {
@@ -119,7 +130,7 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
     let s = rt.latest().stats;
     let state = rt.stop().expect("the loop hands back its state");
     assert!(state.is_finite());
-    eprintln!("seed {seed} (E = {e} Pa): {} steps, {} faults, {} resets, {} force-limited", s.steps, s.faults, s.resets, s.force_limited);
+    eprintln!("seed {seed} (E = {e} Pa, solid {solid}): {} steps, {} faults, {} resets, {} force-limited", s.steps, s.faults, s.resets, s.force_limited);
     (s.faults, s.resets, s.force_limited)
 }
 
