@@ -199,8 +199,8 @@ def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, d
     p0 = np.array([0.01, -0.036, 0.0503])
     with vs.Realtime(breast_model) as rt:
         assert rt.force_limit == 8.0 and rt.force_rate_limit == 1000.0
-        rt.set_device(tuple(p0))
-        time.sleep(0.05)
+        rt.set_device(tuple(p0 - [0.0, 0.0, 0.001]))
+        assert _wait_for(lambda: rt.frame()["contact"] is not None)
         rt.set_device(tuple(p0 - [0.0, 0.0, depth]))
         samples = []
         for _ in range(200):
@@ -214,7 +214,7 @@ def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, d
     mags = np.linalg.norm(forces, axis=1)
     assert mags.max() <= 8.0, mags.max()
     # The limit is reached (the press is far past it) but not in one step.
-    assert mags.max() > 7.9
+    assert mags.max() > 7.9, st
     jumps = np.linalg.norm(np.diff(forces, axis=0), axis=1)
     assert (jumps <= 1.0 * np.diff(steps) + 1e-9).all(), (jumps / np.maximum(np.diff(steps), 1)).max()
     assert st["force_limited"] > 0 and st["status"] == "running"
