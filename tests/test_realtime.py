@@ -159,9 +159,10 @@ def test_setters_after_one_reset_do_not_reset_again(breast_model, setter):
             time.sleep(0.005)
         f1 = rt.frame()
         stats = rt.stats()
+        dt = 1.0 / rt.rate_hz  # the rate held (§10), 1 kHz or less
     # Simulated time runs on with the steps: no reset in between.
     assert f1["step"] > f0["step"]
-    assert f1["time"] - f0["time"] == pytest.approx((f1["step"] - f0["step"]) / 1000.0, abs=1e-9)
+    assert f1["time"] - f0["time"] == pytest.approx((f1["step"] - f0["step"]) * dt, abs=1e-9)
     assert stats["resets"] == 1
 
 
@@ -171,7 +172,7 @@ def test_an_exploded_state_is_a_fault_with_zero_force_and_reset_recovers():
     # good with reset() doing nothing and a 1,790 N force.
     model = _soft_breast(E=1.0)
     rest = model.rest_positions
-    with vs.Realtime(model, coupling_stiffness=1e9) as rt:
+    with vs.Realtime(model, coupling_stiffness=1e9, tool="patch") as rt:
         rt.set_device((0.01, -0.036, 0.0503 - 0.03))
         assert _wait_for(lambda: rt.stats()["status"] == "fault"), rt.stats()
         st = rt.stats()
@@ -197,8 +198,9 @@ def test_an_exploded_state_is_a_fault_with_zero_force_and_reset_recovers():
 def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, depth):
     # Regression: a 20 cm teleport gave 10-30 N, 9 m inside 490-1,790 N.
     p0 = np.array([0.01, -0.036, 0.0503])
-    with vs.Realtime(breast_model) as rt:
+    with vs.Realtime(breast_model, tool="patch") as rt:
         assert rt.force_limit == 8.0 and rt.force_rate_limit == 1000.0
+        per_step = rt.force_rate_limit / rt.rate_hz
         rt.set_device(tuple(p0 - [0.0, 0.0, 0.001]))
         assert _wait_for(lambda: rt.frame()["contact"] is not None)
         rt.set_device(tuple(p0 - [0.0, 0.0, depth]))
@@ -216,13 +218,14 @@ def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, d
     # The limit is reached (the press is far past it) but not in one step.
     assert mags.max() > 7.9, st
     jumps = np.linalg.norm(np.diff(forces, axis=0), axis=1)
-    assert (jumps <= 1.0 * np.diff(steps) + 1e-9).all(), (jumps / np.maximum(np.diff(steps), 1)).max()
+    assert (jumps <= per_step * np.diff(steps) + 1e-9).all(), (jumps / np.maximum(np.diff(steps), 1)).max()
     assert st["force_limited"] > 0 and st["status"] == "running"
 
 
 def test_force_limits_are_configurable_and_checked(breast_model):
     p0 = np.array([0.01, -0.036, 0.0503])
-    with vs.Realtime(breast_model, force_limit=2.0, force_rate_limit=100.0) as rt:
+    with vs.Realtime(breast_model, force_limit=2.0, force_rate_limit=100.0, tool="patch") as rt:
+        per_step = 100.0 / rt.rate_hz
         rt.set_device(tuple(p0 - [0.0, 0.0, 0.2]))
         samples = [(rt.frame()["step"], np.array(rt.frame()["feedback_force"])) for _ in range(1)]
         for _ in range(100):
@@ -232,7 +235,7 @@ def test_force_limits_are_configurable_and_checked(breast_model):
     forces = np.array([f for _, f in samples])
     steps = np.array([s for s, _ in samples])
     assert np.linalg.norm(forces, axis=1).max() <= 2.0
-    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= 0.1 * np.diff(steps) + 1e-9).all()
+    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= per_step * np.diff(steps) + 1e-9).all()
     for bad in [dict(force_limit=0.0), dict(force_limit=float("nan")), dict(force_rate_limit=-1.0),
                 dict(force_rate_limit=float("inf"))]:
         with pytest.raises(ValueError, match="force"):
@@ -363,3 +366,30 @@ def test_the_loop_runs_the_solid_model_with_one_row_per_surface_vertex():
         assert np.linalg.norm(f["feedback_force"]) <= 0.5 and f["status"] == "running"
     x, v = rt.final_state
     assert x.shape == v.shape == (model.n_nodes, 3)
+
+
+def test_the_sphere_tool_force_keeps_to_the_limits():
+    # The default tool (docs/model.md §14): its force is the tissue's
+    # reaction, which a 5 mm jump into a 10 cm cube drives to about 4.7 N.
+    mesh = vs.shapes.cube(8, 0.1)
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.2), fixed=mesh.vertices[:, 2] < -0.0499,
+                     scheme="B")
+    top = np.array([0.0, 0.0, 0.05])
+    with vs.Realtime(model, force_limit=0.5) as rt:
+        r = 0.008  # the default tip radius: the device holds the sphere's centre
+        rt.set_device(tuple(top + [0.0, 0.0, r - 0.001]))
+        assert _wait_for(lambda: rt.frame()["contact"] is not None)
+        rt.set_device(tuple(top + [0.0, 0.0, r - 0.006]))
+        per_step = rt.force_rate_limit / rt.rate_hz
+        samples = []
+        for _ in range(150):
+            f = rt.frame()
+            samples.append((f["step"], np.array(f["feedback_force"])))
+            time.sleep(0.002)
+        assert rt.stats()["status"] == "running"
+    steps = np.array([s for s, _ in samples])
+    forces = np.array([f for _, f in samples])
+    mags = np.linalg.norm(forces, axis=1)
+    assert np.isfinite(forces).all() and mags.max() <= 0.5
+    assert mags.max() > 0.49
+    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= per_step * np.diff(steps) + 1e-9).all()

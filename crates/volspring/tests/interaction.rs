@@ -165,33 +165,33 @@ fn a_reset_is_done_once_and_leaves_no_force_on_the_tissue() {
     // again (the sender copied a stale input slot); and the probe's force
     // stayed on the patch after a reset, pressing it with no device.
     for kind in [ProbeKind::Sphere, ProbeKind::Patch] {
-    let model = Arc::new(cube_model());
-    let config = RealtimeConfig { probe: Probe { kind, ..Default::default() }, ..Default::default() };
-    let mut rt = Realtime::start(model.clone(), None, config).unwrap();
-    let mut inp = *rt.last_input();
-    inp.device = Some(press_point(&model, &config, 0.005));
-    rt.send(inp).unwrap();
-    assert!(wait_for(&mut rt, |f| f.step > 300));
-    assert!(max_displacement(&model, rt.latest()) > 1e-3, "the press moved the top");
-    rt.reset();
-    assert!(wait_for(&mut rt, |f| f.stats.resets == 1));
-    let f0 = rt.latest().clone();
-    for k in 0..30 {
+        let model = Arc::new(cube_model());
+        let config = RealtimeConfig { probe: Probe { kind, ..Default::default() }, ..Default::default() };
+        let mut rt = Realtime::start(model.clone(), None, config).unwrap();
         let mut inp = *rt.last_input();
-        inp.radius = 0.02 + 0.001 * (k % 3) as f64;
-        inp.locality = 0.5;
-        inp.device = Some(top_centre(&model) + Vec3::new(0.0, 0.0, 0.05));
+        inp.device = Some(press_point(&model, &config, 0.005));
         rt.send(inp).unwrap();
-        std::thread::sleep(Duration::from_millis(3));
-    }
-    assert!(wait_for(&mut rt, |f| f.step > f0.step + 100));
-    let f1 = rt.latest().clone();
-    assert_eq!(f1.stats.resets, 1);
-    let dt = 1.0 / rt.config.rate_hz;
-    assert!(((f1.time - f0.time) - (f1.step - f0.step) as f64 * dt).abs() < 1e-9, "time ran with the steps");
-    // An unloaded cube without gravity stays at rest (to the f32 of the frame).
-    assert!(max_displacement(&model, &f1) < 1e-7, "{kind:?}: a force was left on the tissue: {:e} m", max_displacement(&model, &f1));
-    assert_eq!(f1.feedback_force, Vec3::zeros());
+        assert!(wait_for(&mut rt, |f| f.step > 300));
+        assert!(max_displacement(&model, rt.latest()) > 1e-3, "the press moved the top");
+        rt.reset();
+        assert!(wait_for(&mut rt, |f| f.stats.resets == 1));
+        let f0 = rt.latest().clone();
+        for k in 0..30 {
+            let mut inp = *rt.last_input();
+            inp.radius = 0.02 + 0.001 * (k % 3) as f64;
+            inp.locality = 0.5;
+            inp.device = Some(top_centre(&model) + Vec3::new(0.0, 0.0, 0.05));
+            rt.send(inp).unwrap();
+            std::thread::sleep(Duration::from_millis(3));
+        }
+        assert!(wait_for(&mut rt, |f| f.step > f0.step + 100));
+        let f1 = rt.latest().clone();
+        assert_eq!(f1.stats.resets, 1);
+        let dt = 1.0 / rt.config.rate_hz;
+        assert!(((f1.time - f0.time) - (f1.step - f0.step) as f64 * dt).abs() < 1e-9, "time ran with the steps");
+        // An unloaded cube without gravity stays at rest (to the f32 of the frame).
+        assert!(max_displacement(&model, &f1) < 1e-7, "{kind:?}: a force was left on the tissue: {:e} m", max_displacement(&model, &f1));
+        assert_eq!(f1.feedback_force, Vec3::zeros());
     }
 }
 
@@ -237,8 +237,8 @@ fn an_exploded_state_halts_the_loop_at_zero_force_until_a_reset() {
 #[test]
 fn the_device_force_keeps_to_the_force_and_rate_limits() {
     // Regression: a 20 cm teleport gave 10 N, 9 m inside 1,790 N.
-    // The patch probe's force grows with the depth; the sphere's reaction
-    // peaks when a jump pushes the nodes in it out in one step.
+    // The patch probe's force grows with the depth; the sphere's is the
+    // tissue's reaction: a 5 mm jump into this cube peaks at 4.7 N unlimited.
     let patch = Probe { kind: ProbeKind::Patch, ..Default::default() };
     let sphere = Probe::default();
     for (probe, depth, limit, rate) in [
@@ -246,7 +246,7 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
         (patch, 9.0, 8.0, 1000.0),
         (patch, 0.05, 1.0, 50.0),
         (patch, 1e300, 8.0, 1000.0),
-        (sphere, 0.02, 1.0, 100.0),
+        (sphere, 0.006, 0.5, 1000.0),
     ] {
         let model = Arc::new(cube_model());
         let config = RealtimeConfig { probe, force_limit: limit, force_rate_limit: rate, ..Default::default() };

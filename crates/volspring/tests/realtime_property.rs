@@ -11,6 +11,7 @@ mod common;
 use common::Rng;
 use std::sync::Arc;
 use std::time::Duration;
+use volspring::interaction::{Probe, ProbeKind};
 use volspring::realtime::{Frame, LoopStatus, Realtime, RealtimeConfig, WeightsMode};
 use volspring::*;
 
@@ -75,11 +76,13 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
     let e = [1.0, 300.0, 3000.0, 30000.0][(seed % 4) as usize];
     let solid = matches!(seed % 6, 0 | 5);
     let model = Arc::new(model(e, solid));
+    // Even seeds hold the patch probe (§9), odd ones the sphere tool (§14).
+    let kind = if seed % 2 == 0 { ProbeKind::Patch } else { ProbeKind::Sphere };
     // The case: E = 1 Pa under a 1e9 N/m coupling.
     let stiffness = if e < 10.0 { 1e9 } else { 200.0 };
     let config = RealtimeConfig {
         rate_hz: 2000.0,
-        probe: volspring::interaction::Probe { stiffness, ..Default::default() },
+        probe: Probe { kind, stiffness, ..Default::default() },
         force_limit: 1.0 + 9.0 * rng.uniform(),
         force_rate_limit: 100.0 + 2000.0 * rng.uniform(),
         ..Default::default()
@@ -130,7 +133,7 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
     let s = rt.latest().stats;
     let state = rt.stop().expect("the loop hands back its state");
     assert!(state.is_finite());
-    eprintln!("seed {seed} (E = {e} Pa, solid {solid}): {} steps, {} faults, {} resets, {} force-limited", s.steps, s.faults, s.resets, s.force_limited);
+    eprintln!("seed {seed} (E = {e} Pa, solid {solid}, {kind:?}): {} steps, {} faults, {} resets, {} force-limited", s.steps, s.faults, s.resets, s.force_limited);
     (s.faults, s.resets, s.force_limited)
 }
 
