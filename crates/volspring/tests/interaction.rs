@@ -251,7 +251,7 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
         let model = Arc::new(cube_model());
         let config = RealtimeConfig { probe, force_limit: limit, force_rate_limit: rate, ..Default::default() };
         let mut rt = Realtime::start(model.clone(), None, config).unwrap();
-        let dt = 1.0 / config.rate_hz;
+        let dt = 1.0 / rt.config.rate_hz; // the rate held (§10)
         let mut inp = *rt.last_input();
         inp.device = Some(press_point(&model, &config, 0.001));
         rt.send(inp).unwrap();

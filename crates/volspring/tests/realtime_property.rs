@@ -88,6 +88,8 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
         ..Default::default()
     };
     let mut rt = Realtime::start(model, None, config).unwrap();
+    // The rate the loop holds (lower than asked if a step does not fit, §10).
+    let config = rt.config;
     let mut prev = rt.latest().clone();
     let mut requested = 0u64;
     for k in 0..ACTIONS {
