@@ -152,6 +152,7 @@ impl PyModel {
                         damping_stiffness=0.002, shear_layer=true, points=None, tets=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         vertices: PyReadonlyArray2<f64>,
         triangles: PyReadonlyArray2<i64>,
         material: PyMaterial,
@@ -175,7 +176,7 @@ impl PyModel {
                 ));
             };
             let ns = vertices.shape()[0];
-            return PyModel::solid(points, tets, triangles, ns, material, fixed, gravity, damping_mass, damping_stiffness);
+            return PyModel::solid(py, points, tets, triangles, ns, material, fixed, gravity, damping_mass, damping_stiffness);
         }
         let v = vec3s(&vertices, "vertices", None)?;
         let ts = triangles.shape();
@@ -228,8 +229,10 @@ impl PyModel {
             damping_stiffness,
             fixed: fixed_v,
         };
-        let mesh = vs::SurfaceMesh::new(v, tris).map_err(to_py)?;
-        let model = vs::Model::new(mesh, material.inner, options).map_err(to_py)?;
+        let inner = material.inner;
+        let model = py
+            .detach(move || vs::SurfaceMesh::new(v, tris).and_then(|mesh| vs::Model::new(mesh, inner, options)))
+            .map_err(to_py)?;
         Ok(PyModel { inner: std::sync::Arc::new(model) })
     }
 
@@ -402,6 +405,7 @@ impl PyModel {
                         damping_mass=2.0, damping_stiffness=0.002))]
     #[allow(clippy::too_many_arguments)]
     fn solid(
+        py: Python<'_>,
         points: PyReadonlyArray2<f64>,
         tets: PyReadonlyArray2<i64>,
         surface: PyReadonlyArray2<i64>,
@@ -423,7 +427,10 @@ impl PyModel {
             fixed: fixed_rows(fixed, n)?,
             ..Default::default()
         };
-        let model = vs::Model::solid(p, t, s, n_surface, material.inner, options).map_err(to_py)?;
+        // Assembling a solid takes seconds on a large mesh: let other Python
+        // threads (the demo server's streams) run meanwhile.
+        let inner = material.inner;
+        let model = py.detach(move || vs::Model::solid(p, t, s, n_surface, inner, options)).map_err(to_py)?;
         Ok(PyModel { inner: std::sync::Arc::new(model) })
     }
 

@@ -557,7 +557,8 @@ fn run(
         if elapsed > dt {
             stats.overruns += 1;
         }
-        if stats.steps % 100 == 0 {
+        // Every 100 steps, or every half second when steps are slow (§10).
+        if stats.steps % 100 == 0 || window_start.elapsed().as_secs_f64() >= 0.5 {
             sorted[..filled].copy_from_slice(&durations[..filled]);
             sorted[..filled].sort_unstable_by(f64::total_cmp);
             stats.step_median_us = percentile(&sorted[..filled], 0.5) * 1e6;
