@@ -191,3 +191,59 @@ def plot_figure6(lo: dict, path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_fidelity(res: dict, path) -> Path:
+    """The fidelity report (issue 8): model / reference per case, the
+    default model (filled) and Scheme B (open, patch rows), with the goal's
+    +-15% band."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [3, 1]})
+    ax = axes[0]
+    labels, x = [], 0
+    marks = {0.3: "o", 0.45: "s", 0.49: "^"}
+    for r in res["indentation"]:
+        for kind in ("patch", "press"):
+            for p in r[kind]:
+                ratio = p.get("ratio")
+                m = marks.get(r["nu"], "o")
+                col = "C0" if kind == "patch" else "C3"
+                if ratio is not None:
+                    ax.plot(x, ratio, m, color=col, ms=5)
+                if kind == "patch" and p.get("ratio_B") is not None:
+                    ax.plot(x, p["ratio_B"], m, mfc="none", color="gray", ms=5)
+                tag = f"{p['a_m'] * 1000:.0f}" if kind == "patch" else f"d{p['depth_m'] * 1000:.0f}"
+                labels.append(f"{r['shape']} {r['nu']} {tag}")
+                x += 1
+    ax.axhspan(0.85, 1.15, color="C2", alpha=0.15, label="goal ±15%")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=90, fontsize=5)
+    ax.set_ylabel("model / FEM")
+    ax.set_yscale("log")
+    ax.set_title("patch (blue: centre displacement, grey open: Scheme B) and rigid sphere (red: force)")
+    ax.legend(loc="lower right", fontsize=7)
+    ax = axes[1]
+    names, vals, tols = [], [], []
+    for c in res.get("cube", []):
+        for k, tol in (("clamped", 0.02), ("rollers", 0.02)):
+            names.append(f"cube {k} {c['nu']}")
+            vals.append(c[k]["ratio"])
+            tols.append(tol)
+    for key, tol in (("sag", 0.15), ("beam", 0.20)):
+        for c in res.get(key, []):
+            names.append(f"{key} {c['nu']}")
+            vals.append(c["ratio"])
+            tols.append(tol)
+    y = np.arange(len(names))
+    ax.errorbar(np.ones(len(y)), y, xerr=np.asarray(tols), fmt="none", ecolor="C2", alpha=0.5, elinewidth=6)
+    ax.plot(vals, y, "ko", ms=5)
+    ax.set_yticks(y)
+    ax.set_yticklabels(names, fontsize=7)
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_xlabel("model / FEM (green: goal)")
+    ax.set_title("global modes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return Path(path)

@@ -538,6 +538,15 @@ def run(out, quick: bool = False, progress: bool = True, only=None) -> dict:
         plots["table1"] = figures.plot_table1(raw["table1"], out / "table1_modulus.png", paper=PAPER_TABLE1)
     for key, val in raw.items():
         results[key] = _strip(val)
+    # --- the fidelity report of issue 8 (validation/fidelity.py): writes
+    # DIR/fidelity.md, fidelity.json and fidelity.png; its goals go here too
+    if only is None or "fidelity" in only:
+        from . import fidelity
+        t0 = time.perf_counter()
+        fid = fidelity.run(quick=quick, progress=progress)
+        results["fidelity"] = {"goals": fidelity._jsonable(fid["goals"]), "files": fidelity.write(fid, out)}
+        results["timings_s"]["fidelity"] = time.perf_counter() - t0
+    # --- end of the fidelity report
     results["plots"] = {k: Path(v).name for k, v in plots.items()}
     results["total_s"] = time.perf_counter() - t_all
     (out / "results.json").write_text(json.dumps(results, indent=1))
