@@ -229,6 +229,10 @@ class Model(_core.CoreModel):
         if not (np.isfinite(depth) and depth >= 0):
             raise ValueError(f"depth = {depth!r} m must be >= 0")
         self._require_support("press")
+        if depth > 0.75 * tip_radius:
+            raise ValueError(f"depth = {depth} m is more than 3/4 of tip_radius = {tip_radius} m: the sphere would "
+                             "sink to its equator and the tissue close over it (a fingertip has a finger behind "
+                             "it); use a larger tip_radius or a smaller depth")
         if not (np.isfinite(tip_radius) and tip_radius > 0):
             raise ValueError(f"tip_radius = {tip_radius!r} m must be positive")
         X = self.rest_positions
@@ -249,9 +253,13 @@ class Model(_core.CoreModel):
             i = int(np.argmin(d))
         normal = np.asarray(self.node_normal[i], float)
         press_dir = -normal if direction is None else np.asarray(direction, float) / np.linalg.norm(direction)
-        centre = X[i] - press_dir * tip_radius + press_dir * depth
+        # Pushed in steps of at most R/4 (docs/model.md §14): each from the
+        # last equilibrium, as a hand would.
+        steps = max(1, int(np.ceil(depth / (0.25 * tip_radius))))
+        d = depth * np.arange(1, steps + 1) / steps
+        path = X[i] - press_dir * tip_radius + d[:, None] * press_dir
         f = None if forces is None else self._all_nodes(_vectors(forces, self.n_nodes, "forces"))
-        u, force, nodes, lam = self.press_static(tuple(centre), float(tip_radius), f)
+        u, force, nodes, lam = self.press_static(np.ascontiguousarray(path), float(tip_radius), f)
         force = np.asarray(force)
         nodes = np.asarray(nodes)
         contact_radius = float(np.linalg.norm(X[nodes] - X[i], axis=1).max()) if len(nodes) else 0.0

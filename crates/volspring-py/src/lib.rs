@@ -449,7 +449,7 @@ impl PyModel {
     fn press_static<'py>(
         &self,
         py: Python<'py>,
-        centre: (f64, f64, f64),
+        centre: PyReadonlyArray2<f64>,
         radius: f64,
         forces: Option<PyReadonlyArray2<f64>>,
         max_iterations: usize,
@@ -460,15 +460,23 @@ impl PyModel {
             Some(f) => Some(vec3s(&f, "forces", Some(model.n_nodes()))?),
             None => None,
         };
-        let tool = vs::SphereTool { centre: Vec3::new(centre.0, centre.1, centre.2), radius };
+        // The tool's path: each centre is solved from the previous
+        // equilibrium, so a deep press never starts with the sphere's centre
+        // inside the rest body (which would push the nodes out the wrong way).
+        let path = vec3s(&centre, "centre", None)?;
+        if path.is_empty() {
+            return Err(PyValueError::new_err("centre must hold at least one position (k,3)"));
+        }
         let (u, force, nodes, lam) = py
             .detach(|| -> vs::Result<_> {
                 let mut st = vs::State::new(model)?;
                 if let Some(f) = f {
                     st.set_external_force(&f)?;
                 }
-                st.set_tool(Some(tool))?;
-                vs::solve_static(model, &mut st, max_iterations, tolerance)?;
+                for c in &path {
+                    st.set_tool(Some(vs::SphereTool { centre: *c, radius }))?;
+                    vs::solve_static(model, &mut st, max_iterations, tolerance)?;
+                }
                 let c = &st.contact;
                 Ok((st.displacements(model), c.force, c.nodes.clone(), c.node_force.clone()))
             })

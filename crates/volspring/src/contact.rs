@@ -59,12 +59,16 @@ pub struct Contact {
     a: Vec<f64>,
     l: Vec<f64>,
     gap_now: Vec<f64>,
+    batch: Vec<usize>,
+    batch_columns: Vec<f64>,
+    previous: Vec<usize>,
 }
 
 /// Solves for the contact forces given the unconstrained update `delta`
 /// (3n, m) from the current positions `x`, and adds their response
-/// to `delta`. `column(j, out)` must fill `out` (3 × 3n, column-major) with
-/// `S⁻¹ e_{3j+a}` for a = 0, 1, 2 (zero on fixed dofs); `generation`
+/// to `delta`. `column(nodes, out)` must fill `out` (column-major, 3 columns
+/// of length 3n per node, in order) with `S⁻¹ e_{3j+a}` for a = 0, 1, 2 (zero
+/// on fixed dofs); `generation`
 /// changes whenever `S` does. Returns the number of column solves made.
 pub fn solve_contact(
     contact: &mut Contact,
@@ -73,9 +77,12 @@ pub fn solve_contact(
     fixed_dof: &[bool],
     delta: &mut [f64],
     generation: u64,
-    mut column: impl FnMut(usize, &mut [f64]),
+    mut column: impl FnMut(&[usize], &mut [f64]),
 ) -> usize {
     contact.force = Vec3::zeros();
+    // The last solve's contact nodes start the next one active: a rim node
+    // then does not flip in and out between Newton iterations.
+    std::mem::swap(&mut contact.nodes, &mut contact.previous);
     contact.nodes.clear();
     contact.node_force.clear();
     contact.node_normal.clear();
@@ -114,30 +121,41 @@ pub fn solve_contact(
         }
     }
     let m = contact.candidates.len();
-    if m == 0 || contact.cand_gap.iter().all(|&g| g >= 0.0) {
+    if m == 0 || (contact.previous.is_empty() && contact.cand_gap.iter().all(|&g| g >= 0.0)) {
         return 0;
     }
     let mut solves = 0;
     let tol = 1e-9 * r;
-    // Active set: start with every node predicted inside.
+    // Active set: start with every node predicted inside, and the last
+    // solve's contact nodes.
     contact.active.clear();
     for c in 0..m {
-        if contact.cand_gap[c] < 0.0 {
+        if contact.cand_gap[c] < 0.0 || contact.previous.contains(&contact.candidates[c]) {
             contact.active.push(c);
         }
     }
     contact.gap_now.resize(m, 0.0);
     for _round in 0..4 * m + 8 {
-        // Columns for the active nodes.
+        // Columns for the active nodes that have none yet, in one batch:
+        // the solves stream the factor once for all of them.
+        contact.batch.clear();
         for &c in &contact.active {
             let j = contact.candidates[c];
             if contact.slot_of[j] == u32::MAX {
+                contact.batch.push(j);
+            }
+        }
+        if !contact.batch.is_empty() {
+            let b = contact.batch.len();
+            contact.batch_columns.resize(9 * n * b, 0.0);
+            column(&contact.batch, &mut contact.batch_columns[..9 * n * b]);
+            solves += b;
+            for (q, &j) in contact.batch.iter().enumerate() {
                 let s = contact.slot_node.len();
                 if contact.columns.len() <= s {
                     contact.columns.push(vec![0.0; 9 * n]);
                 }
-                column(j, &mut contact.columns[s]);
-                solves += 1;
+                contact.columns[s].copy_from_slice(&contact.batch_columns[9 * n * q..9 * n * (q + 1)]);
                 contact.slot_of[j] = s as u32;
                 contact.slot_node.push(j);
             }
@@ -165,20 +183,20 @@ pub fn solve_contact(
             contact.active.remove(p);
             continue;
         }
-        let mut worst: Option<(usize, f64)> = None;
+        // Add every violated node at once (their columns come in one batch).
+        let before = contact.active.len();
         for c in 0..m {
             let mut g = contact.cand_gap[c];
-            for (p, &cp) in contact.active.iter().enumerate() {
+            for (p, &cp) in contact.active[..before].iter().enumerate() {
                 g += response(contact, c, cp) * contact.lambda[p];
             }
             contact.gap_now[c] = g;
-            if g < -tol && !contact.active.contains(&c) && worst.is_none_or(|(_, w)| g < w) {
-                worst = Some((c, g));
+            if g < -tol && !contact.active[..before].contains(&c) {
+                contact.active.push(c);
             }
         }
-        match worst {
-            Some((c, _)) => contact.active.push(c),
-            None => break,
+        if contact.active.len() == before {
+            break;
         }
     }
     // Apply: delta += Σ λ_p S⁻¹(n_p e_p).

@@ -258,6 +258,25 @@ impl Cholesky {
         b.copy_from_slice(&self.rhs64[..3 * n]);
     }
 
+    /// Solves A X = B in place for the `k` columns of `b` (column-major,
+    /// k × n) with one pass over the factor: a batch of contact columns
+    /// (§14). The buffers grow (once) when k exceeds every earlier batch.
+    pub fn solve_columns(&mut self, b: &mut [f64], k: usize) {
+        let n = b.len() / k.max(1);
+        if self.rhs64.len() < k * n {
+            self.rhs64.resize(k * n, 0.0);
+            self.rhs32.resize(k * n, 0.0);
+            let req = self
+                .symbolic
+                .solve_in_place_scratch::<f64>(k, Par::Seq)
+                .or(self.symbolic.solve_in_place_scratch::<f32>(k, Par::Seq));
+            self.solve_mem = MemBuffer::new(req);
+        }
+        self.rhs64[..k * n].copy_from_slice(b);
+        self.solve_buffer(n, k);
+        b.copy_from_slice(&self.rhs64[..k * n]);
+    }
+
     /// Solves for the first `k` columns (of length `n`) of `rhs64`, in the
     /// precision the factor was computed in.
     fn solve_buffer(&mut self, n: usize, k: usize) {

@@ -199,7 +199,6 @@ impl Realtime {
             Some(s) => s,
             None => State::new(&model)?,
         };
-        let mut config = config;
         if state.positions.len() != model.n_nodes() || !state.is_finite() {
             return Err(Error::Input("the start state must be finite and belong to the model".into()));
         }
@@ -217,10 +216,13 @@ impl Realtime {
             *c = t0.elapsed().as_secs_f64();
         }
         costs.sort_unstable_by(f64::total_cmp);
-        if costs[1] > 0.8 * dt {
-            config.rate_hz = 1.0 / (1.25 * costs[1]);
-            step_implicit(&model, &mut state, 1.0 / config.rate_hz, &config.settings)?;
+        // The cheapest of three: a busy machine slows some steps, not the
+        // model. The loop keeps adapting while it runs (`adapt_period`).
+        let start_dt = adapt_period(dt, dt, costs[0]);
+        if start_dt != dt {
+            step_implicit(&model, &mut state, start_dt, &config.settings)?;
         }
+        let config = RealtimeConfig { rate_hz: 1.0 / start_dt, ..config };
         state.reset(&model);
         let frame0 = Frame {
             step: 0,
@@ -249,7 +251,7 @@ impl Realtime {
             let (model, running, halted) = (model.clone(), running.clone(), halted.clone());
             std::thread::Builder::new()
                 .name("volspring-realtime".into())
-                .spawn(move || run(model, state, config, input_rx, frame_tx, running, halted))
+                .spawn(move || run(model, state, config, dt, input_rx, frame_tx, running, halted))
                 .map_err(|e| Error::Input(format!("could not start the loop thread: {e}")))?
         };
         Ok(Realtime { input, current: input0, output, running, halted, thread: Some(thread), model, config })
@@ -318,6 +320,21 @@ impl Drop for Realtime {
     fn drop(&mut self) {
         self.stop();
     }
+}
+
+/// The loop's step size for a measured mean step cost `cost` (s), §10: the
+/// requested `dt0` when it fits, else `dt0` doubled until a step takes at
+/// most 80% of it; back down by halves when a step takes under 25%.
+/// Powers of two of `dt0`, so the frozen factor is rebuilt rarely.
+fn adapt_period(dt0: f64, dt: f64, cost: f64) -> f64 {
+    let mut d = dt;
+    while cost > 0.8 * d && d < 1.0 {
+        d *= 2.0;
+    }
+    while d > dt0 * 1.5 && cost < 0.25 * d {
+        d *= 0.5;
+    }
+    d.max(dt0)
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -473,18 +490,21 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> &str {
     p.downcast_ref::<&str>().copied().or_else(|| p.downcast_ref::<String>().map(|s| s.as_str())).unwrap_or("panic")
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     model: Arc<Model>,
     state: State,
     config: RealtimeConfig,
+    dt0: f64,
     mut input_rx: Output<DeviceInput>,
     mut frame_tx: Input<Frame>,
     running: Arc<AtomicBool>,
     halted: Arc<AtomicBool>,
 ) -> State {
     let n = model.n_nodes();
-    let dt = 1.0 / config.rate_hz;
-    let period = Duration::from_secs_f64(dt);
+    let mut dt = 1.0 / config.rate_hz;
+    let mut period = Duration::from_secs_f64(dt);
+    let mut window_cost = 0.0f64;
     const WINDOW: usize = 1000;
     let mut durations = vec![0.0f64; WINDOW];
     let mut sorted = vec![0.0f64; WINDOW];
@@ -504,7 +524,7 @@ fn run(
         state,
         model,
     };
-    let max_force_step = config.force_rate_limit * dt;
+    let mut max_force_step = config.force_rate_limit * dt;
     let mut device_force = Vec3::zeros();
     let mut stats = LoopStats::default();
     let mut reset_seen = 0u64;
@@ -554,6 +574,7 @@ fn run(
         filled = (filled + 1).min(WINDOW);
         stats.steps += 1;
         window_steps += 1;
+        window_cost += elapsed;
         if elapsed > dt {
             stats.overruns += 1;
         }
@@ -567,8 +588,17 @@ fn run(
             let w = window_start.elapsed().as_secs_f64();
             if w >= 0.5 {
                 stats.rate_hz = window_steps as f64 / w;
+                // §10: keep simulated time with wall time as the cost moves.
+                let next_dt = adapt_period(dt0, dt, window_cost / window_steps.max(1) as f64);
+                if next_dt != dt {
+                    dt = next_dt;
+                    tick.dt = dt;
+                    period = Duration::from_secs_f64(dt);
+                    max_force_step = config.force_rate_limit * dt;
+                }
                 window_start = Instant::now();
                 window_steps = 0;
+                window_cost = 0.0;
             }
         }
         {

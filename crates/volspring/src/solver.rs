@@ -209,16 +209,18 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
     let generation = sc.system_generation;
     let bulk = model.bulk_modulus > 0.0;
     let mut failure = None;
-    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, |j, out| {
+    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, |nodes, out| {
         out.iter_mut().for_each(|v| *v = 0.0);
-        for a in 0..3 {
-            let d = 3 * j + a;
-            if !model.fixed_dof[d] {
-                out[a * 3 * n + d] = 1.0;
+        for (q, &j) in nodes.iter().enumerate() {
+            for a in 0..3 {
+                let d = 3 * j + a;
+                if !model.fixed_dof[d] {
+                    out[(3 * q + a) * 3 * n + d] = 1.0;
+                }
             }
         }
         match linear {
-            LinearSolver::Direct | LinearSolver::DirectSingle => sc.cholesky.solve3(out),
+            LinearSolver::Direct | LinearSolver::DirectSingle => sc.cholesky.solve_columns(out, 3 * nodes.len()),
             LinearSolver::ConjugateGradient { max_iterations, .. } => {
                 let tight = LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) };
                 for col in out.chunks_mut(3 * n) {
@@ -403,6 +405,7 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
     let mut residual = f64::INFINITY;
     let mut update = f64::INFINITY;
     let mut contact_on_tool = state.contact.tool.is_none();
+    let mut last_contact_force: Option<Vec3> = None;
     for it in 1..=max_iterations + 1 {
         let sc = &mut state.scratch;
         state.volume = internal_forces(model, &state.positions, &state.velocities, &state.weights, &mut sc.force, &mut sc.grad);
@@ -464,13 +467,20 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
             update = update.max(d.amax());
         }
         // The constraint is linearised about the predicted positions; the
-        // press has converged when the contact nodes lie on the sphere.
-        contact_on_tool = match state.contact.tool {
-            None => true,
-            Some(t) => state.contact.nodes.iter().all(|&j| {
-                ((state.positions[j] - t.centre).norm() - t.radius).abs() <= 1e-9 * t.radius
-            }),
-        };
+        // press has converged when the contact nodes lie on the sphere, or
+        // when the size of the tool's force changes by less than 0.1%: a
+        // lone node under a sphere (a mesh coarser than the contact) slides
+        // along it by microns an iteration long after the force has settled.
+        let force_now = state.contact.force;
+        let settled = last_contact_force.is_some_and(|f: Vec3| (f.norm() - force_now.norm()).abs() <= 1e-3 * force_now.norm());
+        last_contact_force = Some(force_now);
+        contact_on_tool = settled
+            || match state.contact.tool {
+                None => true,
+                Some(t) => state.contact.nodes.iter().all(|&j| {
+                    ((state.positions[j] - t.centre).norm() - t.radius).abs() <= 1e-9 * t.radius
+                }),
+            };
         if !state.is_finite() {
             return Err(Error::Solver("the static solve diverged (non-finite positions)".into()));
         }
