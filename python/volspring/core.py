@@ -35,14 +35,26 @@ def _vectors(a, n: int, what: str) -> np.ndarray:
 
 
 def _fixed_mask(fixed, n: int):
+    """``fixed`` as a bool (n,3) mask, from a bool mask (n,) or (n,3) or an
+    integer array of node indices. Numbers that may be a 0/1 mask (a float
+    array, or n integers all 0 or 1) are refused: they are ambiguous."""
     if fixed is None:
         return None
     f = np.asarray(fixed)
+    how = ("pass a bool mask (e.g. mask.astype(bool)) or an integer array of node indices "
+           "(e.g. np.flatnonzero(mask))")
     if f.dtype != bool:
-        # A list of node indices.
-        idx = f.astype(np.int64).ravel()
+        if f.size == 0:
+            f = f.astype(np.int64)
+        if f.dtype.kind not in "iu":
+            raise ValueError(f"fixed has dtype {f.dtype}: {how}")
+        if f.ndim != 1:
+            raise ValueError(f"fixed node indices must be a 1-D integer array, got shape {f.shape}; {how}")
+        idx = f.astype(np.int64)
+        if idx.size == n and np.isin(idx, (0, 1)).all():
+            raise ValueError(f"fixed is {n} integers, all 0 or 1: a mask or node indices? {how}")
         if idx.size and (idx.min() < 0 or idx.max() >= n):
-            raise ValueError(f"fixed node indices must lie in 0..{n - 1}")
+            raise ValueError(f"fixed node indices must lie in 0..{n - 1}, got {idx.min()}..{idx.max()}")
         m = np.zeros(n, bool)
         m[idx] = True
         f = m
@@ -91,7 +103,8 @@ class Model(_core.CoreModel):
 
     Every per-node array in and out has one row per *surface* vertex,
     ``(n_nodes, ...)``, whatever the scheme. ``fixed`` is a bool mask (n,)
-    or per axis (n,3), or node indices. See docs/api.md for every field and
+    or per axis (n,3), or an integer array of node indices (a float or 0/1
+    integer array of length n is refused as ambiguous). See docs/api.md for every field and
     unit.
     """
 
