@@ -34,6 +34,29 @@ def _vectors(a, n: int, what: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def _near_origin(mesh: Mesh) -> None:
+    """The engine sums a . (b x c) over the faces in absolute coordinates:
+    far from the origin (relative to its size) a mesh keeps no digits of its
+    volume or centroid there. Refuse it clearly rather than read it as
+    inward or non-convex."""
+    v = mesh.vertices
+    if not len(v) or not np.isfinite(v).all() or not len(mesh.faces):
+        return
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    dist = float(np.linalg.norm(0.5 * (lo + hi)))
+    if size <= 0 or dist <= 1e3 * size:
+        return
+    tri = v[mesh.faces]
+    absolute = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+    centred = mesh.volume
+    if dist > 1e6 * size or not abs(absolute - centred) <= 1e-6 * abs(centred):
+        raise ValueError(
+            f"the mesh sits {dist:.3g} m from the origin, {dist / size:.3g} times its size ({size:.3g} m): "
+            "the engine works in absolute coordinates and would lose its shape to rounding; move it to "
+            "the origin first, e.g. mesh.translated(-mesh.centroid), and express loads and tools there")
+
+
 def _fixed_mask(fixed, n: int):
     """``fixed`` as a bool (n,3) mask, from a bool mask (n,) or (n,3) or an
     integer array of node indices. Numbers that may be a 0/1 mask (a float
@@ -112,6 +135,7 @@ class Model(_core.CoreModel):
         mesh = _as_mesh(mesh)
         ns = mesh.n_vertices
         f = _fixed_mask(fixed, ns)
+        _near_origin(mesh)
         vertices = np.ascontiguousarray(mesh.vertices, float)
         faces = np.ascontiguousarray(mesh.faces, np.int64)
         if scheme == "solid":

@@ -64,6 +64,16 @@ class MeshError(ValueError):
     """
 
 
+def _origin(v: np.ndarray) -> np.ndarray:
+    """The centre of the finite vertices' bounding box: geometry is computed
+    about it, so a result does not depend on where the mesh sits (a sum of
+    a . (b x c) with |a| = 1 km and a 10 cm shape keeps no digits)."""
+    finite = v[np.all(np.isfinite(v), axis=1)] if len(v) else v
+    if len(finite) == 0:
+        return np.zeros(3)
+    return 0.5 * (finite.min(axis=0) + finite.max(axis=0))
+
+
 def _first(items, k: int = _MAX_LIST) -> str:
     """Format the first ``k`` items of a sequence, with a count of the rest."""
     items = list(items)
@@ -150,7 +160,8 @@ class Mesh:
         """Enclosed volume, 1/6 sum_t a . (b x c) [m^3]; positive if outward."""
         if self.n_faces == 0:
             return 0.0
-        a, b, c = self._corners()
+        o = _origin(self.vertices)
+        a, b, c = (x - o for x in self._corners())
         return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
     @property
@@ -184,12 +195,13 @@ class Mesh:
     @property
     def centroid(self) -> np.ndarray:
         """Volume centroid of the closed surface (MODEL.md section 1)."""
-        a, b, c = self._corners()
-        w = np.einsum("ij,ij->i", a, np.cross(b, c))  # 6 * signed tet volumes
+        o = _origin(self.vertices)
+        a, b, c = (x - o for x in self._corners())
+        w = np.einsum("ij,ij->i", a, np.cross(b, c))  # 6 * signed tet volumes about o
         total = w.sum()
         if total == 0:
             return self.vertices.mean(axis=0)
-        return ((a + b + c) * w[:, None]).sum(axis=0) / (4.0 * total)
+        return o + ((a + b + c) * w[:, None]).sum(axis=0) / (4.0 * total)
 
     # ---- copies ---------------------------------------------------------
     def copy(self) -> "Mesh":
@@ -393,13 +405,16 @@ def check_report(mesh: Mesh) -> List[str]:
     # inward orientation: only meaningful on a closed, consistent surface
     if not len(boundary) and not len(nonman) and not np.any(same_dir):
         vol = mesh.volume
-        if vol < 0:
+        # "Zero" relative to the size: a sphere of the same area holds
+        # area^1.5 / (6 sqrt(pi)) ~ 0.094 area^1.5.
+        flat = abs(vol) <= 1e-9 * mesh.area ** 1.5
+        if vol < 0 and not flat:
             problems.append(
                 f"inward orientation: the enclosed volume is negative ({vol:.6g} m^3), "
                 f"the faces are wound clockwise seen from outside; {_REPAIR_HINT} "
                 "to flip them (or reverse each face: faces[:, ::-1])"
             )
-        elif vol == 0:
+        elif flat:
             problems.append(
                 "zero enclosed volume: the surface is flat or folded onto itself; "
                 "this is not a solid object"
@@ -679,7 +694,8 @@ def repair(mesh: Mesh, rel_tol: float = MERGE_REL_TOL, fill_holes: bool = True) 
     # outward, per connected component
     half, _, inverse, counts = _edge_groups(f)
     ncomp, labels = _face_components(len(f), half, inverse, counts)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    o = _origin(v)
+    a, b, c = v[f[:, 0]] - o, v[f[:, 1]] - o, v[f[:, 2]] - o
     tet = np.einsum("ij,ij->i", a, np.cross(b, c))
     comp_vol = np.bincount(labels, weights=tet, minlength=ncomp)
     flip_comp = comp_vol < 0

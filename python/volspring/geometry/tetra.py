@@ -27,8 +27,10 @@ def check_closed_surface(vertices, faces) -> Dict[str, Any]:
     key_dir = {tuple(x) for x in e.tolist()}
     closed = (len(key_dir) == len(e)
               and all((b, a) in key_dir for a, b in key_dir))
-    vol = np.einsum("ij,ij->i", V[F[:, 0]],
-                    np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0
+    # About the bounding-box centre: the same volume wherever the mesh sits.
+    Vc = V - 0.5 * (V.min(axis=0) + V.max(axis=0)) if len(V) else V
+    vol = np.einsum("ij,ij->i", Vc[F[:, 0]],
+                    np.cross(Vc[F[:, 1]], Vc[F[:, 2]])).sum() / 6.0
     unused = np.setdiff1d(np.arange(len(V)), np.unique(F))
     return {"closed": bool(closed), "volume": float(vol),
             "unused_vertices": unused}
