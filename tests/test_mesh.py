@@ -428,8 +428,9 @@ def test_refine_faces_two_split_edges():
 
 
 def _latin1_obj(tmp_path):
-    """A valid OBJ whose comment is not UTF-8 (meshio refuses it; the trimesh
-    fallback guesses the encoding with charset_normalizer)."""
+    """A valid OBJ whose comment is not UTF-8 (volspring's OBJ reader reads
+    bytes; meshio refuses it; the trimesh fallback guesses the encoding with
+    charset_normalizer)."""
     p = tmp_path / "latin1.obj"
     save(shapes.cube(n=2), tmp_path / "plain.obj")
     p.write_bytes(b"# caf\xe9 \xff\n" + (tmp_path / "plain.obj").read_bytes())
@@ -444,6 +445,12 @@ def test_a_non_utf8_obj_loads_through_the_fallback_reader(tmp_path):
 def test_a_missing_reader_dependency_is_named_with_the_fix(tmp_path, monkeypatch):
     import sys
 
+    from volspring.geometry import mesh as mesh_module
+
+    def no_obj_reader(path):
+        raise RuntimeError("off")  # so the fallbacks read the file
+
+    monkeypatch.setattr(mesh_module, "_read_obj", no_obj_reader)
     monkeypatch.setitem(sys.modules, "charset_normalizer", None)
     with pytest.raises(MeshError) as exc:
         load(_latin1_obj(tmp_path))

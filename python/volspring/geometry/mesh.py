@@ -732,6 +732,65 @@ def _triangulate_cells(cells) -> np.ndarray:
     return np.vstack(tris)
 
 
+def _read_obj(path: str):
+    """Wavefront OBJ: ``v`` and ``f`` lines (``f 1/2/3 ...`` takes the vertex
+    index; polygons become fans). A negative index is relative, -1 the last
+    vertex so far (meshio and trimesh misread those). Out-of-range indices
+    and non-finite coordinates raise MeshError naming the file, line and
+    face or vertex."""
+    verts: List[tuple] = []
+    faces: List[list] = []
+    where: List[tuple] = []  # (line, face number) of each triangle, for messages
+    nface = 0
+    name = repr(str(path))
+    with open(path, "rb") as fh:
+        for lineno, raw in enumerate(fh, 1):
+            parts = raw.split(b"#", 1)[0].split()
+            if not parts:
+                continue
+            key = parts[0]
+            if key == b"v":
+                try:
+                    xyz = tuple(float(c) for c in parts[1:4])
+                except ValueError:
+                    xyz = ()
+                if len(xyz) != 3:
+                    raise MeshError(f"cannot read {name}: line {lineno}: a vertex needs three numbers, got "
+                                    f"{raw.decode('ascii', 'replace').strip()!r}")
+                if not all(np.isfinite(xyz)):
+                    raise MeshError(f"cannot load {name}: vertex {len(verts) + 1} (line {lineno}) has a "
+                                    f"non-finite coordinate {xyz}; fix the coordinates at the source")
+                verts.append(xyz)
+            elif key == b"f":
+                nface += 1
+                idx = []
+                for tok in parts[1:]:
+                    try:
+                        k = int(tok.split(b"/", 1)[0])
+                    except ValueError:
+                        raise MeshError(f"cannot read {name}: line {lineno}: face corner "
+                                        f"{tok.decode('ascii', 'replace')!r} is not a vertex index") from None
+                    if k == 0:
+                        raise MeshError(f"cannot load {name}: face {nface} (line {lineno}) uses vertex "
+                                        "index 0; OBJ indices start at 1 (or count back from -1)")
+                    idx.append(k - 1 if k > 0 else len(verts) + k)
+                    if k < 0 and idx[-1] < 0:
+                        raise MeshError(f"cannot load {name}: face {nface} (line {lineno}) uses "
+                                        f"relative index {k}, but only {len(verts)} vertices come before it")
+                if len(idx) < 3:
+                    raise MeshError(f"cannot read {name}: line {lineno}: a face needs three vertices or more")
+                faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1))
+                where.extend([(lineno, nface)] * (len(idx) - 2))
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    bad = np.flatnonzero(np.any(f >= len(verts), axis=1))
+    if len(bad):
+        line, number = where[bad[0]]
+        raise MeshError(f"cannot load {name}: face {number} (line {line}) uses vertex "
+                        f"{int(f[bad[0]].max()) + 1}, but the file has {len(verts)} vertices"
+                        + (f" ({len(bad) - 1} more such faces)" if len(bad) > 1 else ""))
+    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), f
+
+
 def _read_meshio(path: str):
     import meshio
 
@@ -766,7 +825,8 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
         raise MeshError(f"cannot load {str(p)!r}: no such file")
     errors = []
     v = f = None
-    for reader in (_read_meshio, _read_trimesh):
+    readers = ((_read_obj,) if ext == ".obj" else ()) + (_read_meshio, _read_trimesh)
+    for reader in readers:
         try:
             # meshio prints and even calls sys.exit() on unreadable files
             with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), \
@@ -776,6 +836,8 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
             if len(f) == 0:
                 raise ValueError("no triangles, quads or polygons in the file")
             break
+        except MeshError:
+            raise  # the file is read and wrong: say where
         except (Exception, SystemExit) as exc:  # try the next reader
             if isinstance(exc, SystemExit):
                 why = "could not parse it"
@@ -791,6 +853,14 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
             f"cannot read {str(p)!r} as a triangle surface ({'; '.join(errors)}); "
             f"supported formats: {', '.join(SUPPORTED_FORMATS)}"
         )
+    bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
+    if len(bad):
+        raise MeshError(f"cannot load {str(p)!r}: vertex {_first(bad)} (0-based) has non-finite coordinates "
+                        f"{tuple(v[bad[0]])}; fix the coordinates at the source")
+    out = np.flatnonzero(np.any((f < 0) | (f >= len(v)), axis=1))
+    if len(out):
+        raise MeshError(f"cannot load {str(p)!r}: face {_first(out)} (0-based) uses vertex index "
+                        f"{tuple(int(x) for x in f[out[0]])} outside 0..{len(v) - 1}")
     mesh = merge_vertices(Mesh(v, f), rel_tol)
     if check:
         problems = check_report(mesh)
