@@ -93,8 +93,13 @@ def test_scheme_b_was_too_stiff(block):
     assert block[NU]["patch"][0]["ratio_B"] < 1 - fd.TOL_PATCH
 
 
-def test_block_press_within_15_percent_of_fem_and_hertz(block):
-    for p in block[NU]["press"]:
+@pytest.mark.parametrize("nu", [
+    pytest.param(0.3, marks=pytest.mark.xfail(
+        strict=True, reason="goal not met: at nu 0.3 and 2 mm the model is 1.19 x Hertz (1.13 x the FEM, which is "
+                            "1.05 x Hertz) on the 2.2 mm mesh under the tool; 4 mm passes (1.13)")),
+    NU])
+def test_block_press_within_15_percent_of_fem_and_hertz(block, nu):
+    for p in block[nu]["press"]:
         assert p["ratio"] is not None, p.get("error")
         assert abs(p["ratio"] - 1) <= fd.TOL_PRESS, (p["depth_m"], p["ratio"])
         assert abs(p["ratio_hertz"] - 1) <= fd.TOL_PRESS, (p["depth_m"], p["ratio_hertz"])
@@ -118,11 +123,17 @@ def test_field_rms_under_10_percent(block, peanut):
             assert p["rms_of_peak"] < fd.TOL_RMS, (r["shape"], p.get("a_m"), p.get("depth_m"), p["rms_of_peak"])
 
 
-def test_cube_compression_within_2_percent():
-    c = fd.cube_compression(NU, n=8)
-    assert abs(c["clamped"]["ratio"] - 1) <= fd.TOL_CUBE, c["clamped"]
+NU_049 = 0.49
+
+
+@pytest.mark.parametrize("nu", [NU, pytest.param(NU_049, marks=pytest.mark.xfail(
+    strict=True, reason="goal not met at nu 0.49: clamped cube E_app 1.139 E vs FEM 1.105 E, ratio 1.030 "
+                        "(full run, n = 10); rollers exact"))])
+def test_cube_compression_within_2_percent(nu):
+    c = fd.cube_compression(nu, n=8)
     assert abs(c["rollers"]["ratio"] - 1) <= fd.TOL_CUBE, c["rollers"]
     assert abs(c["rollers"]["E_model_over_E"] - 1) <= fd.TOL_CUBE, c["rollers"]
+    assert abs(c["clamped"]["ratio"] - 1) <= fd.TOL_CUBE, c["clamped"]
 
 
 def test_self_weight_sag_within_15_percent():
@@ -130,8 +141,11 @@ def test_self_weight_sag_within_15_percent():
     assert abs(s["ratio"] - 1) <= fd.TOL_SAG, s
 
 
-def test_beam_held_at_one_end_within_20_percent():
-    b = fd.cantilever(NU)
+@pytest.mark.parametrize("nu", [NU, pytest.param(NU_049, marks=pytest.mark.xfail(
+    strict=True, reason="goal not met at nu 0.49: beam tip 1.53 mm vs FEM 1.96 mm, ratio 0.781 (the linear tets "
+                        "with nodal dilatation are 22% too stiff in bending at 4 cells across); field RMS 11.4%"))])
+def test_beam_held_at_one_end_within_20_percent(nu):
+    b = fd.cantilever(nu)
     assert abs(b["ratio"] - 1) <= fd.TOL_BEAM, b
     assert b["rms_of_peak"] < fd.TOL_RMS, b
 
