@@ -3,10 +3,40 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+
+def _ranged(kind, lo=None, hi=None, lo_open=False, what="a number"):
+    """An argparse type: ``kind`` within [lo, hi] (lo excluded if lo_open)."""
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if isinstance(v, float) and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+        if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
+            rng = (f"> {lo}" if lo_open else f">= {lo}") if hi is None else \
+                f"in {'(' if lo_open else '['}{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"{text} must be {rng}")
+        return v
+    return parse
+
+
+_COUNT = _ranged(int, 1, what="a whole number")
+_POSITIVE = _ranged(float, 0.0, lo_open=True)
+
+
+def _check_fixed(fixed, what):
+    if fixed is not None and (fixed.all() or not fixed.any()):
+        raise ValueError(f"{what} fixes {'every' if fixed.any() else 'no'} node; choose a value that fixes "
+                         "some nodes and leaves the others free")
 
 
 def _shape(args):
@@ -29,6 +59,7 @@ def _shape(args):
         mesh = load(name)
         z = mesh.vertices[:, 2]
         fixed = z < z.min() + args.fix_below * (z.max() - z.min())
+        _check_fixed(fixed, f"--fix-below {args.fix_below:g}")
     if getattr(args, "no_fixed", False):
         fixed = None
     return mesh, fixed
@@ -46,8 +77,8 @@ def _model(args):
 def _add_model_args(p, shape_default="cube"):
     p.add_argument("--shape", default=shape_default,
                    help="cube | sphere | irregular-sphere | breast | a mesh file (OBJ, STL, PLY, OFF)")
-    p.add_argument("--n", type=int, default=10, help="cube resolution: 6n^2+2 nodes")
-    p.add_argument("--size", type=float, default=0.1, help="cube side or sphere diameter, m")
+    p.add_argument("--n", type=_COUNT, default=10, help="cube resolution: 6n^2+2 nodes")
+    p.add_argument("--size", type=_POSITIVE, default=0.1, help="cube side or sphere diameter, m")
     p.add_argument("--E", type=float, default=100.0, help="Young's modulus, Pa")
     p.add_argument("--nu", type=float, default=0.3, help="Poisson's ratio, < 0.5")
     p.add_argument("--mass", type=float, default=0.1, help="total mass, kg")
@@ -55,8 +86,9 @@ def _add_model_args(p, shape_default="cube"):
     p.add_argument("--scheme", default="solid", choices=["solid", "A", "B"],
                    help="solid (default): tetrahedra under the surface; A, B: the paper's surface models")
     p.add_argument("--discretisation", default="normal", choices=["normal", "radial"])
-    p.add_argument("--fix-below", type=float, default=0.02,
-                   help="for mesh files: fix nodes in the lowest fraction of the height")
+    p.add_argument("--fix-below", type=_ranged(float, 0.0, 1.0, lo_open=True), default=0.02, metavar="FRACTION",
+                   help="for mesh files: fix nodes in the lowest fraction of the height, in (0, 1]; it must "
+                        "fix some nodes and not all")
 
 
 def cmd_info(args):
@@ -100,9 +132,41 @@ def cmd_modulus(args):
     return 0
 
 
+def _series_writer(args, mesh):
+    """The time series writer for --out, after refusing places it cannot or
+    should not write: a special file or directory, a missing or unwritable
+    folder, an existing series (unless --overwrite, which deletes it)."""
+    import warnings
+    from ..geometry.mesh import TimeSeriesWriter
+    out = Path(args.out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no h5py, writing .pvd"
+        writer = TimeSeriesWriter(out, mesh)
+    for p in (out, writer.path):
+        if p.exists() and not p.is_file():
+            raise ValueError(f"--out {args.out}: {p} exists and is not a regular file; "
+                             "give a new file name ending in .pvd or .xdmf")
+    folder = writer.path.parent
+    if not folder.is_dir():
+        raise ValueError(f"--out {args.out}: the folder {folder} does not exist; create it first")
+    if not os.access(folder, os.W_OK | os.X_OK) or str(folder.resolve()).startswith(("/dev", "/proc", "/sys")):
+        raise ValueError(f"--out {args.out}: cannot write in {folder}")
+    frames = folder / f"{writer.path.stem}_frames"
+    old = [p for p in (writer.path, writer.path.with_suffix(".h5"), frames) if p.exists()]
+    if old and not args.overwrite:
+        raise ValueError(f"--out {args.out}: {old[0]} already exists (an earlier series); pass --overwrite "
+                         "to replace it, or choose another name")
+    for p in old:
+        if p.is_dir():
+            for f in p.glob(f"{writer.path.stem}_*.vtu"):
+                f.unlink()
+        else:
+            p.unlink()
+    return writer
+
+
 def cmd_simulate(args):
     from ..core import Simulation
-    from ..geometry.mesh import TimeSeriesWriter
     from tqdm import tqdm
     model = _model(args)
     sim = Simulation(model, dt=args.dt, integrator=args.integrator)
@@ -113,7 +177,7 @@ def cmd_simulate(args):
         top = z > z.max() - 0.05 * (z.max() - z.min())
         f[top, 2] = -args.load / top.sum()
     sim.apply_forces(f)
-    writer = TimeSeriesWriter(args.out, model.mesh) if args.out else None
+    writer = _series_writer(args, model.mesh) if args.out else None
     every = max(1, args.steps // max(1, args.frames))
     try:
         for k in tqdm(range(args.steps), desc="simulating", unit="step", disable=args.quiet):
@@ -272,8 +336,15 @@ def cmd_figure6(args):
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line (the usage itself is in --help)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="volspring", description="Surface mass-spring soft-tissue simulator")
+    p = _Parser(prog="volspring", description="Surface mass-spring soft-tissue simulator")
     sub = p.add_subparsers(dest="command", required=True)
     q = sub.add_parser("info", help="check a mesh and print its estimated properties")
     _add_model_args(q)
@@ -289,15 +360,19 @@ def main(argv=None) -> int:
     _add_model_args(q)
     q.add_argument("--load", type=float, default=0.01, help="total downward load on the top 5%% of nodes, N")
     q.add_argument("--gravity", action="store_true")
-    q.add_argument("--steps", type=int, default=200)
-    q.add_argument("--dt", type=float, default=0.01)
+    q.add_argument("--steps", type=_COUNT, default=200)
+    q.add_argument("--dt", type=_POSITIVE, default=0.01, help="time step, s")
     q.add_argument("--integrator", default="implicit", choices=["implicit", "symplectic"])
-    q.add_argument("--out", default=None, help="time series for ParaView (.pvd or .xdmf)")
-    q.add_argument("--frames", type=int, default=50)
+    q.add_argument("--out", default=None,
+                   help="time series for ParaView (.pvd or .xdmf; .pvd with its frames in <stem>_frames/ "
+                        "when h5py is missing). An existing series is refused unless --overwrite")
+    q.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out series: delete its file and frames first (no stale frames)")
+    q.add_argument("--frames", type=_COUNT, default=50)
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_simulate)
     q = sub.add_parser("bench", help="implicit steps per second on one thread")
-    q.add_argument("--steps", type=int, default=300)
+    q.add_argument("--steps", type=_COUNT, default=300)
     q.add_argument("--quick", action="store_true")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_bench)
@@ -318,7 +393,7 @@ def main(argv=None) -> int:
     q = sub.add_parser("demo", help="palpate a model in the browser")
     q.add_argument("--model", default="breast", help="breast | cube | sphere | a mesh file")
     q.add_argument("--host", default="127.0.0.1")
-    q.add_argument("--port", type=int, default=8000)
+    q.add_argument("--port", type=_ranged(int, 1, 65535, what="a port number"), default=8000)
     q.add_argument("--no-browser", action="store_true")
     q.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                    help="also accept pages from this origin (e.g. http://localhost:3000); repeatable. "
@@ -334,12 +409,28 @@ def main(argv=None) -> int:
     q.add_argument("--force", type=float, default=0.2, help="poke force, N")
     q.add_argument("--quick", action="store_true", help="coarser breast mesh")
     q.set_defaults(func=cmd_figure6)
-    args = p.parse_args(argv)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a usage error (2, argparse printed it)
+        return e.code if isinstance(e.code, int) else 2
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        print(f"volspring {args.command}: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, RuntimeError, OSError) as e:
-        print(f"volspring {args.command}: error: {e}", file=sys.stderr)
+        print(f"volspring {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
+    except Exception as e:  # a defect, but still one line and not a traceback
+        print(f"volspring {args.command}: error: {type(e).__name__}: {_one_line(e)} "
+              "(please report this)", file=sys.stderr)
+        return 1
+
+
+def _one_line(e) -> str:
+    text = str(e) or type(e).__name__
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return "; ".join(line[2:] if line.startswith("- ") else line for line in lines)
 
 
 if __name__ == "__main__":
