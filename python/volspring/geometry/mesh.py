@@ -740,7 +740,9 @@ def _read_obj(path: str):
     face or vertex."""
     verts: List[tuple] = []
     faces: List[list] = []
-    where: List[tuple] = []  # (line, face number) of each triangle, for messages
+    vertex_lines: List[int] = []
+    face_lines: List[int] = []  # the line of each face (1-based numbers), for messages
+    tri_face: List[int] = []  # the face of each triangle
     nface = 0
     name = repr(str(path))
     with open(path, "rb") as fh:
@@ -751,44 +753,58 @@ def _read_obj(path: str):
             key = parts[0]
             if key == b"v":
                 try:
-                    xyz = tuple(float(c) for c in parts[1:4])
-                except ValueError:
-                    xyz = ()
-                if len(xyz) != 3:
+                    verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
+                except (ValueError, IndexError):
                     raise MeshError(f"cannot read {name}: line {lineno}: a vertex needs three numbers, got "
-                                    f"{raw.decode('ascii', 'replace').strip()!r}")
-                if not all(np.isfinite(xyz)):
-                    raise MeshError(f"cannot load {name}: vertex {len(verts) + 1} (line {lineno}) has a "
-                                    f"non-finite coordinate {xyz}; fix the coordinates at the source")
-                verts.append(xyz)
+                                    f"{raw.decode('ascii', 'replace').strip()!r}") from None
+                vertex_lines.append(lineno)
             elif key == b"f":
                 nface += 1
-                idx = []
-                for tok in parts[1:]:
-                    try:
-                        k = int(tok.split(b"/", 1)[0])
-                    except ValueError:
-                        raise MeshError(f"cannot read {name}: line {lineno}: face corner "
-                                        f"{tok.decode('ascii', 'replace')!r} is not a vertex index") from None
-                    if k == 0:
+                face_lines.append(lineno)
+                try:
+                    if b"/" in raw:
+                        ks = [int(tok.split(b"/", 1)[0]) for tok in parts[1:]]
+                    else:
+                        ks = [int(tok) for tok in parts[1:]]
+                except ValueError:
+                    tok = next(t for t in parts[1:] if not t.split(b"/", 1)[0].lstrip(b"+-").isdigit())
+                    raise MeshError(f"cannot read {name}: line {lineno}: face corner "
+                                    f"{tok.decode('ascii', 'replace')!r} is not a vertex index") from None
+                if len(ks) < 3:
+                    raise MeshError(f"cannot read {name}: line {lineno}: a face needs three vertices or more")
+                if min(ks) > 0:
+                    idx = [k - 1 for k in ks]
+                else:
+                    if 0 in ks:
                         raise MeshError(f"cannot load {name}: face {nface} (line {lineno}) uses vertex "
                                         "index 0; OBJ indices start at 1 (or count back from -1)")
-                    idx.append(k - 1 if k > 0 else len(verts) + k)
-                    if k < 0 and idx[-1] < 0:
+                    idx = [k - 1 if k > 0 else len(verts) + k for k in ks]
+                    if min(idx) < 0:
+                        k = min(ks)
                         raise MeshError(f"cannot load {name}: face {nface} (line {lineno}) uses "
                                         f"relative index {k}, but only {len(verts)} vertices come before it")
-                if len(idx) < 3:
-                    raise MeshError(f"cannot read {name}: line {lineno}: a face needs three vertices or more")
-                faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1))
-                where.extend([(lineno, nface)] * (len(idx) - 2))
+                if len(idx) == 3:
+                    faces.append(idx)
+                    tri_face.append(nface)
+                else:
+                    faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1))
+                    tri_face.extend([nface] * (len(idx) - 2))
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if len(bad):
+        i = int(bad[0])
+        raise MeshError(f"cannot load {name}: vertex {i + 1} (line {vertex_lines[i]}) has a non-finite "
+                        f"coordinate {tuple(v[i])}" + (f" ({len(bad) - 1} more such vertices)" if len(bad) > 1 else "")
+                        + "; fix the coordinates at the source")
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     bad = np.flatnonzero(np.any(f >= len(verts), axis=1))
     if len(bad):
-        line, number = where[bad[0]]
+        number = tri_face[bad[0]]
+        line = face_lines[number - 1]
         raise MeshError(f"cannot load {name}: face {number} (line {line}) uses vertex "
                         f"{int(f[bad[0]].max()) + 1}, but the file has {len(verts)} vertices"
                         + (f" ({len(bad) - 1} more such faces)" if len(bad) > 1 else ""))
-    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), f
+    return v, f
 
 
 def _read_meshio(path: str):
