@@ -28,6 +28,7 @@ def test_out_onto_a_special_file_is_refused(capsys, tmp_path):
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "dir.pvd")], "not a regular file")
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "no" / "such" / "x.pvd")],
            "does not exist")
+    _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", "/proc/x.pvd"], "cannot write in /proc")
 
 
 def test_a_second_run_onto_a_series_is_refused_unless_overwrite(capsys, tmp_path):

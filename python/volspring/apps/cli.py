@@ -149,7 +149,9 @@ def _series_writer(args, mesh):
     folder = writer.path.parent
     if not folder.is_dir():
         raise ValueError(f"--out {args.out}: the folder {folder} does not exist; create it first")
-    if not os.access(folder, os.W_OK | os.X_OK) or str(folder.resolve()).startswith(("/dev", "/proc", "/sys")):
+    system = {Path("/dev"), Path("/proc"), Path("/sys")}
+    resolved = folder.resolve()
+    if not os.access(folder, os.W_OK | os.X_OK) or system & {resolved, *resolved.parents}:
         raise ValueError(f"--out {args.out}: cannot write in {folder}")
     frames = folder / f"{writer.path.stem}_frames"
     old = [p for p in (writer.path, writer.path.with_suffix(".h5"), frames) if p.exists()]
