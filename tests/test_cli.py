@@ -31,6 +31,13 @@ def test_out_onto_a_special_file_is_refused(capsys, tmp_path):
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", "/proc/x.pvd"], "cannot write in /proc")
 
 
+def test_report_outputs_onto_special_files_are_refused_before_any_work(capsys, tmp_path):
+    _error(capsys, ["figure6", "--out", "/dev/null"], "/dev/null", "not a regular file")
+    _error(capsys, ["figure6", "--out", str(tmp_path / "none" / "f.png")], "does not exist")
+    _error(capsys, ["validate", "--out", "/dev/null"], "/dev/null", "not a directory")
+    _error(capsys, ["validate", "--out", "/proc/report"], "cannot write in /proc")
+
+
 def test_a_second_run_onto_a_series_is_refused_unless_overwrite(capsys, tmp_path):
     out = tmp_path / "series.pvd"
     assert main(["simulate", *TINY, "--steps", "4", "--frames", "4", "--out", str(out)]) == 0

@@ -132,6 +132,33 @@ def cmd_modulus(args):
     return 0
 
 
+_SYSTEM = (Path("/dev"), Path("/proc"), Path("/sys"))
+
+
+def _check_folder(folder: Path, flag: str, text: str) -> None:
+    if not folder.is_dir():
+        raise ValueError(f"{flag} {text}: the folder {folder} does not exist; create it first")
+    resolved = folder.resolve()
+    if not os.access(folder, os.W_OK | os.X_OK) or set(_SYSTEM) & {resolved, *resolved.parents}:
+        raise ValueError(f"{flag} {text}: cannot write in {folder}")
+
+
+def _check_out_files(flag: str, text: str, *paths: Path) -> None:
+    """Refuse output files that exist and are not regular files (/dev/null,
+    a directory) or sit where nothing should be written."""
+    for p in paths:
+        if p.exists() and not p.is_file():
+            raise ValueError(f"{flag} {text}: {p} exists and is not a regular file; give a new file name")
+    _check_folder(paths[0].parent, flag, text)
+
+
+def _check_out_dir(flag: str, text: str) -> None:
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {text}: {p} exists and is not a directory; give a folder for the report")
+    _check_folder(p if p.exists() else p.parent, flag, text)
+
+
 def _series_writer(args, mesh):
     """The time series writer for --out, after refusing places it cannot or
     should not write: a special file or directory, a missing or unwritable
@@ -142,17 +169,8 @@ def _series_writer(args, mesh):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no h5py, writing .pvd"
         writer = TimeSeriesWriter(out, mesh)
-    for p in (out, writer.path):
-        if p.exists() and not p.is_file():
-            raise ValueError(f"--out {args.out}: {p} exists and is not a regular file; "
-                             "give a new file name ending in .pvd or .xdmf")
+    _check_out_files("--out", args.out, out, writer.path)
     folder = writer.path.parent
-    if not folder.is_dir():
-        raise ValueError(f"--out {args.out}: the folder {folder} does not exist; create it first")
-    system = {Path("/dev"), Path("/proc"), Path("/sys")}
-    resolved = folder.resolve()
-    if not os.access(folder, os.W_OK | os.X_OK) or system & {resolved, *resolved.parents}:
-        raise ValueError(f"--out {args.out}: cannot write in {folder}")
     frames = folder / f"{writer.path.stem}_frames"
     old = [p for p in (writer.path, writer.path.with_suffix(".h5"), frames) if p.exists()]
     if old and not args.overwrite:
@@ -323,6 +341,7 @@ def cmd_demo(args):
 
 def cmd_validate(args):
     from ..validation.validate import run
+    _check_out_dir("--out", args.out)
     r = run(args.out, quick=args.quick, progress=not args.json)
     if args.json:
         print(json.dumps(r))
@@ -333,6 +352,8 @@ def cmd_validate(args):
 
 def cmd_figure6(args):
     from ..validation.validate import figure6
+    out = Path(args.out)
+    _check_out_files("--out", args.out, out, out.with_suffix(".json"))
     r = figure6(args.out, quick=args.quick, force=args.force)
     print(json.dumps({k: {kk: vv for kk, vv in v.items()} for k, v in r["weights"].items()}))
     return 0
