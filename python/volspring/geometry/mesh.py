@@ -794,7 +794,7 @@ def _read_obj(path: str):
     if len(bad):
         i = int(bad[0])
         raise MeshError(f"cannot load {name}: vertex {i + 1} (line {vertex_lines[i]}) has a non-finite "
-                        f"coordinate {tuple(v[i])}" + (f" ({len(bad) - 1} more such vertices)" if len(bad) > 1 else "")
+                        f"coordinate {tuple(float(c) for c in v[i])}" + (f" ({len(bad) - 1} more such vertices)" if len(bad) > 1 else "")
                         + "; fix the coordinates at the source")
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     bad = np.flatnonzero(np.any(f >= len(verts), axis=1))
@@ -872,7 +872,7 @@ def load(path, check: bool = True, rel_tol: float = MERGE_REL_TOL) -> Mesh:
     bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
     if len(bad):
         raise MeshError(f"cannot load {str(p)!r}: vertex {_first(bad)} (0-based) has non-finite coordinates "
-                        f"{tuple(v[bad[0]])}; fix the coordinates at the source")
+                        f"{tuple(float(c) for c in v[bad[0]])}; fix the coordinates at the source")
     out = np.flatnonzero(np.any((f < 0) | (f >= len(v)), axis=1))
     if len(out):
         raise MeshError(f"cannot load {str(p)!r}: face {_first(out)} (0-based) uses vertex index "
