@@ -794,7 +794,8 @@ def _read_obj(path: str):
     if len(bad):
         i = int(bad[0])
         raise MeshError(f"cannot load {name}: vertex {i + 1} (line {vertex_lines[i]}) has a non-finite "
-                        f"coordinate {tuple(float(c) for c in v[i])}" + (f" ({len(bad) - 1} more such vertices)" if len(bad) > 1 else "")
+                        f"coordinate {tuple(float(c) for c in v[i])}"
+                        + (f" ({len(bad) - 1} more such vertices)" if len(bad) > 1 else "")
                         + "; fix the coordinates at the source")
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     bad = np.flatnonzero(np.any(f >= len(verts), axis=1))
