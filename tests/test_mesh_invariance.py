@@ -35,14 +35,19 @@ def test_check_is_invariant(place, size):
         np.testing.assert_allclose(mended.volume, m0.volume, rtol=1e-6)
 
 
+@pytest.mark.parametrize("size", SIZES)
 @pytest.mark.parametrize("place", PLACES)
-def test_flat_surface_is_zero_volume_at_any_size(place):
-    # Two triangles back to back, in any plane: a zero volume, not "inward".
-    for size in SIZES:
-        v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0]], float) * size + place * DIRECTION
-        m = vs.Mesh(v[:3], np.array([[0, 1, 2], [0, 2, 1]]))
-        assert any("zero enclosed volume" in p or "duplicate faces" in p for p in check_report(m))
-        assert not any(p.startswith("inward") for p in check_report(m))
+def test_a_flat_closed_surface_is_zero_volume_anywhere(place, size):
+    # A square, its two sides triangulated along different diagonals: closed,
+    # manifold, no degenerate or duplicate face, and no volume. Tilted, so
+    # the sums round.
+    u = np.array([1.0, 0.2, 0.1])
+    w = np.cross(u, [0.3, 1.0, -0.2])
+    v = np.array([np.zeros(3), u, u + w / np.linalg.norm(w) * np.linalg.norm(u), w / np.linalg.norm(w)
+                  * np.linalg.norm(u)]) * size + place * DIRECTION
+    m = vs.Mesh(v, np.array([[0, 1, 2], [0, 2, 3], [1, 0, 3], [1, 3, 2]]))
+    assert check_report(m) == ["zero enclosed volume: the surface is flat or folded onto itself; "
+                               "this is not a solid object"], check_report(m)
 
 
 def test_model_far_from_origin_is_refused_clearly_and_works_moved_back():
