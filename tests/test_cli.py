@@ -26,14 +26,19 @@ def test_out_onto_a_special_file_is_refused(capsys, tmp_path):
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", "/dev/null"], "/dev/null", "not a regular file")
     (tmp_path / "dir.pvd").mkdir()
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "dir.pvd")], "not a regular file")
-    _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "no" / "such" / "x.pvd")],
-           "does not exist")
+    (tmp_path / "file").write_text("")
+    _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "file" / "x.pvd")],
+           "is not a folder")
+    # A folder that does not exist yet is made.
+    assert main(["simulate", *TINY, "--steps", "1", "--out", str(tmp_path / "new" / "run.pvd")]) == 0
+    assert (tmp_path / "new" / "run.pvd").is_file()
     _error(capsys, ["simulate", *TINY, "--steps", "1", "--out", "/proc/x.pvd"], "cannot write in /proc")
 
 
 def test_report_outputs_onto_special_files_are_refused_before_any_work(capsys, tmp_path):
     _error(capsys, ["figure6", "--out", "/dev/null"], "/dev/null", "not a regular file")
-    _error(capsys, ["figure6", "--out", str(tmp_path / "none" / "f.png")], "does not exist")
+    (tmp_path / "file").write_text("")
+    _error(capsys, ["figure6", "--out", str(tmp_path / "file" / "f.png")], "is not a folder")
     _error(capsys, ["validate", "--out", "/dev/null"], "/dev/null", "not a directory")
     _error(capsys, ["validate", "--out", "/proc/report"], "cannot write in /proc")
 

@@ -136,11 +136,16 @@ _SYSTEM = (Path("/dev"), Path("/proc"), Path("/sys"))
 
 
 def _check_folder(folder: Path, flag: str, text: str) -> None:
-    if not folder.is_dir():
-        raise ValueError(f"{flag} {text}: the folder {folder} does not exist; create it first")
-    resolved = folder.resolve()
-    if not os.access(folder, os.W_OK | os.X_OK) or set(_SYSTEM) & {resolved, *resolved.parents}:
-        raise ValueError(f"{flag} {text}: cannot write in {folder}")
+    """The folder, or the nearest of its parents that exists (the missing
+    ones are created), must be a writable directory outside /dev, /proc, /sys."""
+    base = folder
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise ValueError(f"{flag} {text}: {base} is not a folder")
+    resolved = base.resolve()
+    if not os.access(base, os.W_OK | os.X_OK) or set(_SYSTEM) & {resolved, *resolved.parents}:
+        raise ValueError(f"{flag} {text}: cannot write in {base}")
 
 
 def _check_out_files(flag: str, text: str, *paths: Path) -> None:
@@ -156,7 +161,7 @@ def _check_out_dir(flag: str, text: str) -> None:
     p = Path(text)
     if p.exists() and not p.is_dir():
         raise ValueError(f"{flag} {text}: {p} exists and is not a directory; give a folder for the report")
-    _check_folder(p if p.exists() else p.parent, flag, text)
+    _check_folder(p, flag, text)
 
 
 def _series_writer(args, mesh):
