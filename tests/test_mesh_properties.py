@@ -16,8 +16,8 @@ message; never another exception type, never NaN in a result. Beyond that,
 whatever its size) and name the defect of the others, and the model must
 build on every valid mesh.
 
-CI runs 240 cases (40 of each kind, about 5 s on one core);
-``VOLSPRING_LONG=1`` runs 2400 (400 of each kind, about 40 s). Case i of
+CI runs 240 cases (40 of each kind, 5 s here);
+``VOLSPRING_LONG=1`` runs 2400 (400 of each kind, 26 s here). Case i of
 kind k (in the order above) uses the seed 9 + 1000 k + i: a failing id
 "kind-i" gives its seed.
 """
