@@ -72,6 +72,21 @@ def settle(page, seconds=1.0):
     wait_frames(page, 3)
 
 
+def wait_force_settled(page, timeout=30.0, rel=0.03):
+    """Waits until the loop is in contact and its force changed by less than
+    `rel` over half a second (the solid default steps at tens of hertz, and
+    slower on a loaded machine: fixed sleeps would read a press half done)."""
+    t_end = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < t_end:
+        wait_frames(page, 2)
+        f = hook(page, "volspring.contact ? volspring.forceMagnitude : -1")
+        if f > 0 and last is not None and abs(f - last) <= rel * f:
+            return
+        last = f if f > 0 else None
+        time.sleep(0.5)
+
+
 def drag(page, pixels=60, steps=15, hold=1.5, release=True):
     """Press on the tissue at a visible surface point and drag down the screen."""
     pt = page.evaluate("volspring.findSurfacePoint()")
@@ -82,6 +97,7 @@ def drag(page, pixels=60, steps=15, hold=1.5, release=True):
         page.mouse.move(pt["x"], pt["y"] + pixels * k / steps)
         time.sleep(0.02)
     time.sleep(hold)
+    wait_force_settled(page)
     wait_frames(page, 3)
     out = hook(page, "{d: volspring.displacementSinceSnapshot(), F: volspring.forceMagnitude, "
                      "contact: volspring.contact, sum: volspring.lastPositionsChecksum, "
@@ -136,7 +152,8 @@ def test_drag_presses_the_tissue_and_shows_a_force(page):
     finally:
         page.mouse.up()
     settle(page)
-    assert not hook(page, "volspring.contact")
+    # Released: the contact ends within a few of the loop's steps.
+    page.wait_for_function("!volspring.contact", timeout=30000)
     assert page.console_errors == []
 
 
@@ -164,7 +181,10 @@ def set_E(page, E):
     assert abs(page.evaluate("volspring.state.E") - E) / E < 0.01
 
 
-def test_stiffer_material_moves_less_under_the_same_drag(page):
+def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
+    # The fingertip is rigid (docs/model.md §14): the same drag presses the
+    # tissue about as deep at any E, and the force follows E (8x here; the
+    # two presses start from different sags, so ask for more than 4x).
     res = {}
     for E in (1500.0, 12000.0):
         set_E(page, E)
@@ -172,8 +192,8 @@ def test_stiffer_material_moves_less_under_the_same_drag(page):
         res[E] = drag(page)
         settle(page)
     set_E(page, 3000.0)
-    assert res[12000.0]["d"] < res[1500.0]["d"], res
-    assert res[12000.0]["F"] > res[1500.0]["F"], res
+    assert res[1500.0]["contact"] and res[12000.0]["contact"], res
+    assert res[12000.0]["F"] > 4.0 * res[1500.0]["F"], res
     assert page.console_errors == []
 
 
