@@ -19,13 +19,20 @@ class CoreModel:
                  scheme: str = "B", discretisation: str = "normal", column: str = "through",
                  normal_modulus: str = "young", fixed: Optional[npt.NDArray[np.bool_]] = None,
                  gravity: Tuple[float, float, float] = (0.0, 0.0, 0.0), damping_mass: float = 2.0,
-                 damping_stiffness: float = 0.002, shear_layer: bool = True) -> None: ...
+                 damping_stiffness: float = 0.002, shear_layer: bool = True,
+                 points: Optional[F64] = None, tets: Optional[npt.NDArray[np.int64]] = None) -> None: ...
+    @staticmethod
+    def solid(points: F64, tets: npt.NDArray[np.int64], surface: npt.NDArray[np.int64], n_surface: int,
+              material: Material, fixed: Optional[npt.NDArray[np.bool_]] = None,
+              gravity: Tuple[float, float, float] = (0.0, 0.0, 0.0), damping_mass: float = 2.0,
+              damping_stiffness: float = 0.002) -> "CoreModel": ...
     @staticmethod
     def volume_mass_spring(points: F64, tets: npt.NDArray[np.int64], surface: npt.NDArray[np.int64],
                            material: Material, fixed: Optional[npt.NDArray[np.bool_]] = None,
                            gravity: Tuple[float, float, float] = (0.0, 0.0, 0.0), damping_mass: float = 2.0,
                            damping_stiffness: float = 0.002) -> "CoreModel": ...
     n_nodes: int
+    n_surface: int
     material: Material
     scheme: str
     rest_positions: F64
@@ -51,6 +58,9 @@ class CoreModel:
     def solve_static(self, forces: F64, weights: Optional[F64] = None, max_iterations: int = 100,
                      tolerance: float = 1e-10) -> F64: ...
     def elastic_energy(self, x: F64) -> float: ...
+    def press_static(self, centre: F64, radius: float, forces: Optional[F64] = None,
+                     max_iterations: int = 50, tolerance: float = 1e-10
+                     ) -> Tuple[F64, Tuple[float, float, float], npt.NDArray[np.int64], F64]: ...
 
 class CoreSimulation:
     def __init__(self, model: CoreModel, dt: float = 0.01, integrator: str = "implicit",
@@ -61,6 +71,10 @@ class CoreSimulation:
     def step(self, steps: int = 1) -> float: ...
     def time_steps(self, steps: int) -> list[float]: ...
     def reset(self) -> None: ...
+    def set_tool(self, centre: Optional[Tuple[float, float, float]], radius: float = 0.008) -> None: ...
+    contact_force: Tuple[float, float, float]
+    contact_nodes: Tuple[npt.NDArray[np.int64], F64]
+    factor_nnz: int
     positions: F64
     velocities: F64
     displacements: F64
