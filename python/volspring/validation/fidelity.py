@@ -581,7 +581,7 @@ def settings(quick: bool) -> dict:
         return {"nus": (0.3, 0.45), "edge": 0.003, "radius": 0.012, "conv_edges": (0.005, 0.003),
                 "fem_check": False, "cube_n": 8, "beam": (20, 4, 4), "nus_global": (0.45,)}
     return {"nus": (0.3, 0.45, 0.49), "edge": 0.003, "radius": 0.012, "conv_edges": (0.009, 0.005, 0.003, 0.002),
-            "fem_check": True, "fem_check_edge": 0.002, "cube_n": 10, "beam": (20, 4, 4), "nus_global": (0.3, 0.45, 0.49)}
+            "fem_check": True, "fem_check_edges": (0.005, 0.002), "cube_n": 10, "beam": (20, 4, 4), "nus_global": (0.3, 0.45, 0.49)}
 
 
 def run(quick: bool = False, progress: bool = True) -> dict:
@@ -598,17 +598,20 @@ def run(quick: bool = False, progress: bool = True) -> dict:
         res["indentation"].append(indentation(case, nu, s["edge"], s["radius"]))
         bar.update()
     if s["fem_check"]:
-        # the FEM's own convergence on the block: the surface refined once more
+        # the FEM's own convergence on the block: the surface under the load
+        # one level coarser and one finer than the report's
         bar.set_postfix_str("block FEM convergence")
         case = shape_cases(False)[0]
-        fine = indentation(case, 0.45, s["fem_check_edge"], s["radius"], with_b=False)
         base = next(r for r in res["indentation"] if r["shape"] == "block" and r["nu"] == 0.45)
+        levels = [indentation(case, 0.45, s["fem_check_edges"][0], s["radius"], with_b=False), base,
+                  indentation(case, 0.45, s["fem_check_edges"][1], s["radius"], with_b=False)]
         res["fem_convergence"] = {
-            "edge_m": [base["local_edge_m"], fine["local_edge_m"]],
-            "patch_change": [fp["w_fem_m"] / bp["w_fem_m"] - 1 for fp, bp in zip(fine["patch"], base["patch"])],
-            "press_change": [fp["F_fem_N"] / bp["F_fem_N"] - 1 for fp, bp in zip(fine["press"], base["press"])],
-            "model_patch_change": [fp["w_model_m"] / bp["w_model_m"] - 1 for fp, bp in zip(fine["patch"], base["patch"])],
-            "fine": fine}
+            "edge_m": [r["local_edge_m"] for r in levels],
+            "fem_patch_m": [[p["w_fem_m"] for p in r["patch"]] for r in levels],
+            "fem_press_N": [[p["F_fem_N"] for p in r["press"]] for r in levels],
+            "model_patch_m": [[p["w_model_m"] for p in r["patch"]] for r in levels],
+            "model_press_N": [[p["F_model_N"] for p in r["press"]] for r in levels],
+        }
     bar.update()
     bar.set_postfix_str("press convergence")
     t0 = time.perf_counter()
@@ -790,13 +793,26 @@ def report(res) -> str:
                  + "".join(f" {row[k][:80]}" for k in ("error_2mm", "error_4mm") if k in row))
     if "fem_convergence" in res:
         fc = res["fem_convergence"]
-        L += ["", f"FEM convergence (block, nu = 0.45): local edge {fc['edge_m'][0] * 1000:.2f} -> "
-              f"{fc['edge_m'][1] * 1000:.2f} mm changes the FEM's patch displacements by "
-              + ", ".join(f"{100 * x:+.1f}%" for x in fc["patch_change"])
-              + " (a = 5, 10, 20 mm) and its press forces by "
-              + ", ".join(f"{100 * x:+.1f}%" for x in fc["press_change"])
-              + " (2, 4 mm); the model's patch displacements by "
-              + ", ".join(f"{100 * x:+.1f}%" for x in fc["model_patch_change"]) + "."]
+        L += ["", "FEM convergence (block, nu = 0.45), the surface under the load at three levels (the "
+              "middle one is the report's): FEM and model, centre displacement of the 5/10/20 mm patches "
+              "and force at 2/4 mm, with the change from the coarser level", "",
+              "| local edge (mm) | FEM patch (mm) | FEM press (N) | model patch (mm) | model press (N) |",
+              "|---|---|---|---|---|"]
+
+        def cell(vals, k, scale, fmt):
+            out = []
+            for i, v in enumerate(vals[k]):
+                if v is None:
+                    out.append("–")
+                    continue
+                prev = vals[k - 1][i] if k else None
+                out.append(f"{v * scale:{fmt}}" + (f" ({100 * (v / prev - 1):+.1f}%)" if prev else ""))
+            return ", ".join(out)
+
+        for k, h in enumerate(fc["edge_m"]):
+            L.append(f"| {h * 1000:.2f} | {cell(fc['fem_patch_m'], k, 1000, '.4f')} | "
+                     f"{cell(fc['fem_press_N'], k, 1, '.4f')} | {cell(fc['model_patch_m'], k, 1000, '.4f')} | "
+                     f"{cell(fc['model_press_N'], k, 1, '.4f')} |")
     L += ["", "## 3-5. Cube compression, self-weight sag, beam held at one end", "",
           "| case | nu | model | FEM | formula | model/FEM | model/formula | RMS/peak | pass |",
           "|---|---|---|---|---|---|---|---|---|"]
