@@ -72,6 +72,20 @@ def settle(page, seconds=1.0):
     wait_frames(page, 3)
 
 
+def wait_still(page, timeout=30.0, rel=0.01):
+    """Waits until the tissue stops moving (a rebuilt model sags for a few
+    seconds; the solid steps at tens of hertz, slower on a loaded machine)."""
+    t_end = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < t_end:
+        wait_frames(page, 2)
+        d = hook(page, "volspring.maxDisplacement")
+        if last is not None and abs(d - last) <= rel * max(d, 1e-4):
+            return
+        last = d
+        time.sleep(0.5)
+
+
 def wait_force_settled(page, timeout=30.0, rel=0.03):
     """Waits until the loop is in contact and its force changed by less than
     `rel` over half a second (the solid default steps at tens of hertz, and
@@ -178,6 +192,7 @@ def set_E(page, E):
     page.wait_for_function(f"volspring.generation > {gen} && volspring.state.generation > {gen}",
                            timeout=60000)
     settle(page, 1.5)
+    wait_still(page)
     assert abs(page.evaluate("volspring.state.E") - E) / E < 0.01
 
 

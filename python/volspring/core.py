@@ -119,7 +119,7 @@ class Model(_core.CoreModel):
     The default, ``scheme="solid"``, is linear elasticity on tetrahedra that
     gmsh fills the closed surface with (docs/model.md §13); the surface's
     vertices are its first nodes. ``tet_size`` (m) caps the interior
-    element size (default: the mean surface edge). The paper's surface
+    element size (default: about the mean edge, weighted by triangle area). The paper's surface
     models are ``scheme="A"`` and ``scheme="B"`` (with their options
     discretisation="normal", column="through", normal_modulus="young",
     shear_layer=True).
@@ -148,7 +148,18 @@ class Model(_core.CoreModel):
             from .geometry.mesh import check
             # Name what is wrong with the surface before gmsh tries to fill it.
             check(mesh)
-            points, tets = _tetrahedra(vertices, faces, tet_size)
+            if tet_size is None:
+                # The interior grows from the surface up to this size: the
+                # edge of the area-weighted mean triangle (about the mean edge
+                # on an even mesh), so a surface refined under a tool (many
+                # small triangles on little area) is not filled at its
+                # finest size.
+                t = vertices[faces]
+                area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+                size = 1.6 * float(np.sqrt((area ** 2).sum() / area.sum()))
+            else:
+                size = float(tet_size)
+            points, tets = _tetrahedra(vertices, faces, size)
             if f is not None:
                 f = np.vstack([f, np.zeros((len(points) - ns, 3), bool)])
             self = super().__new__(cls, vertices, faces, material, scheme="solid", fixed=f,
