@@ -355,37 +355,9 @@ impl PyModel {
     ) -> PyResult<Self> {
         let p = vec3s(&points, "points", None)?;
         let n = p.len();
-        let idx = |a: &PyReadonlyArray2<i64>, what: &str, k: usize| -> PyResult<Vec<Vec<usize>>> {
-            if a.shape()[1] != k {
-                return Err(PyValueError::new_err(format!("{what} must have shape (m, {k})")));
-            }
-            a.as_array()
-                .rows()
-                .into_iter()
-                .map(|r| {
-                    r.iter()
-                        .map(|&i| {
-                            if i < 0 || i as usize >= n {
-                                Err(PyValueError::new_err(format!("{what} refers to a point outside 0..{n}")))
-                            } else {
-                                Ok(i as usize)
-                            }
-                        })
-                        .collect()
-                })
-                .collect()
-        };
-        let t: Vec<[usize; 4]> = idx(&tets, "tets", 4)?.into_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
-        let s: Vec<[usize; 3]> = idx(&surface, "surface", 3)?.into_iter().map(|r| [r[0], r[1], r[2]]).collect();
-        let fixed_v = match fixed {
-            None => Vec::new(),
-            Some(f) => {
-                if f.shape() != [n, 3] {
-                    return Err(PyValueError::new_err(format!("fixed must have shape ({n}, 3)")));
-                }
-                f.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()
-            }
-        };
+        let t: Vec<[usize; 4]> = index_rows(&tets, "tets", 4, n)?.into_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
+        let s: Vec<[usize; 3]> = index_rows(&surface, "surface", 3, n)?.into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+        let fixed_v = fixed_rows(fixed, n)?;
         let options = vs::ModelOptions {
             gravity: Vec3::new(gravity.0, gravity.1, gravity.2),
             damping_mass,
