@@ -300,7 +300,7 @@ def _press_shape(args):
 
 def cmd_press(args):
     from ..core import Material, Model
-    from ..geometry.press_mesh import press_mesh
+    from ..geometry.press import press_mesh
     mesh, fixed_at = _press_shape(args)
     if not (np.isfinite(args.depth) and args.depth > 0):
         raise ValueError(f"--depth {args.depth}: the press depth must be a positive length in metres")
