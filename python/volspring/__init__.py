@@ -22,7 +22,8 @@ try:  # the real-time loop is optional in builds without threads
     from .realtime import Realtime  # noqa: F401
 except ImportError:  # pragma: no cover
     pass
+from . import haptics  # noqa: F401  (devices over UDP; the bridge is apps/haptics.py)
 
 __version__ = "0.1.0"
 __all__ = ["shapes", "Mesh", "MeshError", "load", "save", "repair", "check",
-           "Material", "Model", "Simulation", "VolumeMassSpring", "Realtime"]
+           "Material", "Model", "Simulation", "VolumeMassSpring", "Realtime", "haptics"]

@@ -181,11 +181,27 @@ class SimulationHost:
 
     def probe(self, position):
         with self.lock:
-            if self.rt is not None:
+            if self.rt is not None and not self.device_live:
                 self.rt.set_device(tuple(float(c) for c in position))
 
     def release(self):
         with self.lock:
+            if self.rt is not None and not self.device_live:
+                self.rt.release()
+
+    # -- a haptic device (apps/haptics.py): one tool, and the device drives
+    # it while its datagrams arrive; the page's probe and release wait
+    device_live = False
+
+    def device_probe(self, position):
+        with self.lock:
+            self.device_live = True
+            if self.rt is not None:
+                self.rt.set_device(tuple(float(c) for c in position))
+
+    def device_release(self):
+        with self.lock:
+            self.device_live = False
             if self.rt is not None:
                 self.rt.release()
 

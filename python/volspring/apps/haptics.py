@@ -1,0 +1,407 @@
+"""The haptic device bridge: ``volspring haptics`` (docs/haptics.md).
+
+A UDP endpoint in its own thread that takes one DEVICE datagram (device
+position, buttons) and answers one FORCE datagram (the force on the
+device) from a :class:`volspring.Realtime` loop. Around the loop it adds
+what a device on a network needs:
+
+- a **watchdog**: when the device driving the tool sends nothing for
+  ``watchdog_s`` the tool is released and the force zeroed, so a crashed
+  or unplugged client leaves no tool pressing the tissue;
+- a second, **independent bound** on the force and its rate of change
+  between consecutive replies (the loop limits per step, docs/model.md
+  §10.1; a device polling faster than a slow loop steps would otherwise
+  see each step's change as one jump);
+- **refusal** of malformed datagrams: counted, answered with an ERROR
+  datagram when they carry the protocol's magic, never a crash;
+- **one tool**: the first device to send drives it; another gets a zero
+  force marked BUSY until the first falls silent past the watchdog.
+
+``Bridge(target)`` takes a ``Realtime`` or anything with its
+``set_device``, ``release``, ``reset``, ``feedback_force``,
+``contact_point`` and ``stats``; :class:`HostTarget` adapts the browser
+demo's hosted simulation so the page and a device share one loop.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import socket
+import threading
+import time
+from contextlib import asynccontextmanager
+from typing import Any, Dict, Optional, Tuple
+
+from ..haptics import protocol as P
+
+__all__ = ["Bridge", "HostTarget", "DEFAULT_PORT", "DEFAULT_WATCHDOG_S", "attach_bridge", "serve_haptics"]
+
+DEFAULT_PORT = 7777
+#: Silence after which the tool is released, s: 50 servo ticks at 1 kHz,
+#: three frames at 60 Hz; long enough for a scheduler hiccup on a loaded
+#: machine, short enough that a tool left behind lifts before a person notices.
+DEFAULT_WATCHDOG_S = 0.05
+#: Largest datagram read; anything longer is refused by its length.
+_RECV_BYTES = 512
+#: How often the server thread looks at its stop flag while idle, s.
+_POLL_S = 0.05
+#: Devices remembered as "tripped" until their next datagram (bounded: a
+#: client with a new port every run must not grow the set forever).
+_MAX_TRIPPED = 64
+
+
+def _norm(v) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _clamp(v, limit):
+    """``v`` shortened to at most ``limit`` (N), a few ulps under as the
+    loop does (docs/model.md §10.1)."""
+    n = _norm(v)
+    if n <= limit:
+        return tuple(v), False
+    s = limit / n * (1.0 - 4.0 * 2.220446049250313e-16)
+    return (v[0] * s, v[1] * s, v[2] * s), True
+
+
+def _toward(prev, target, max_step):
+    """``target``, moved from ``prev`` by at most ``max_step`` (N)."""
+    d = (target[0] - prev[0], target[1] - prev[1], target[2] - prev[2])
+    n = _norm(d)
+    if n <= max_step:
+        return tuple(target), False
+    s = max_step / n
+    return (prev[0] + d[0] * s, prev[1] + d[1] * s, prev[2] + d[2] * s), True
+
+
+class HostTarget:
+    """The demo's :class:`~.server.host.SimulationHost` as a bridge target.
+
+    ``host`` is a SimulationHost or a callable returning the current one
+    (the demo builds its host at start-up and swaps loops on a model
+    change). The device goes through ``device_probe``/``device_release``,
+    which make the page's probe wait while the device drives the tool."""
+
+    def __init__(self, host):
+        self._host = host if callable(host) else (lambda: host)
+
+    def _sim(self):
+        sim = self._host()
+        if sim is None or sim.rt is None:
+            raise RuntimeError("no loop runs")
+        return sim
+
+    def set_device(self, position):
+        self._sim().device_probe(position)
+
+    def release(self):
+        sim = self._host()
+        if sim is not None:
+            sim.device_release()
+
+    def reset(self):
+        sim = self._sim()
+        with sim.lock:
+            sim.rt.reset()
+
+    def read(self):
+        """(force, contact point, stats) of one loop, under the host's lock."""
+        sim = self._sim()
+        with sim.lock:
+            rt = sim.rt
+            return rt.feedback_force(), rt.contact_point(), rt.stats()
+
+    @property
+    def force_limit(self):
+        return self._sim().rt.force_limit
+
+    @property
+    def force_rate_limit(self):
+        return self._sim().rt.force_rate_limit
+
+
+class Bridge:
+    """Serve ``target`` (a Realtime or a :class:`HostTarget`) over UDP on
+    ``host``:``port`` (port 0: any free one; see :attr:`port`).
+
+    ``force_limit`` (N) and ``force_rate_limit`` (N/s) bound every reply
+    and every change between consecutive replies; by default the loop's
+    own. ``watchdog_s``: silence after which the tool is released."""
+
+    def __init__(self, target, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+                 watchdog_s: float = DEFAULT_WATCHDOG_S, force_limit: Optional[float] = None,
+                 force_rate_limit: Optional[float] = None):
+        for name, v in (("watchdog_s", watchdog_s), ("force_limit", force_limit),
+                        ("force_rate_limit", force_rate_limit)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} must be a positive finite number")
+        self.target = target
+        self.watchdog_s = float(watchdog_s)
+        self.force_limit = float(force_limit if force_limit is not None
+                                 else getattr(target, "force_limit", 8.0))
+        self.force_rate_limit = float(force_rate_limit if force_rate_limit is not None
+                                      else getattr(target, "force_rate_limit", 1000.0))
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, int(port)))
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(f"cannot listen on UDP {host}:{port}: {exc.strerror or exc} (is another bridge "
+                          "running? choose another --port)") from None
+        self.host, self.port = host, self.sock.getsockname()[1]
+        self._read = getattr(target, "read", None) or self._read_realtime
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self._epoch = time.monotonic_ns()
+        # the device driving the tool, when it last spoke, what it was last sent
+        self.owner = None
+        self._last_seen = 0.0
+        self._force = (0.0, 0.0, 0.0)
+        self._force_t = None
+        self._loop_limited = None
+        self._tripped = collections.OrderedDict()
+        self._work_us = collections.deque(maxlen=1000)
+        self.counts = collections.Counter()
+        self.last_trip_silence_s: Optional[float] = None
+
+    # ---------------------------------------------------------------- lifetime
+    def start(self) -> "Bridge":
+        self._thread = threading.Thread(target=self._serve, name="volspring-haptics", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self._drop_owner()
+        self.sock.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def stats(self) -> Dict[str, Any]:
+        """Counters since start: datagrams, replies, refused (malformed),
+        ignored (not this protocol), busy, watchdog trips; the device driving
+        the tool; median and p99 of the bridge's own work per datagram, µs."""
+        work = sorted(self._work_us)
+        q = (lambda f: work[min(len(work) - 1, int(round(f * (len(work) - 1))))] if work else 0.0)
+        return dict(self.counts, owner=self.owner, watchdog_s=self.watchdog_s, force_limit=self.force_limit,
+                    force_rate_limit=self.force_rate_limit, work_median_us=q(0.5), work_p99_us=q(0.99),
+                    last_trip_silence_ms=None if self.last_trip_silence_s is None
+                    else 1e3 * self.last_trip_silence_s)
+
+    # ---------------------------------------------------------------- the loop
+    def _serve(self) -> None:
+        sock = self.sock
+        while not self._stop.is_set():
+            wait = _POLL_S
+            if self.owner is not None:
+                wait = min(wait, max(0.0, self._last_seen + self.watchdog_s - time.monotonic()))
+            try:
+                sock.settimeout(wait if wait > 0 else 1e-4)
+                data, addr = sock.recvfrom(_RECV_BYTES)
+            except socket.timeout:
+                pass
+            except OSError:
+                if self._stop.is_set():
+                    break
+                # e.g. a reply's ICMP "port unreachable" surfacing on the next read
+                self.counts["socket_errors"] += 1
+            else:
+                t0 = time.perf_counter()
+                try:
+                    self._handle(data, addr)
+                except Exception:  # never let one datagram end the bridge
+                    self.counts["internal_errors"] += 1
+                self._work_us.append(1e6 * (time.perf_counter() - t0))
+            self._watchdog()
+
+    def _watchdog(self) -> None:
+        if self.owner is None:
+            return
+        silence = time.monotonic() - self._last_seen
+        if silence > self.watchdog_s:
+            self._tripped[self.owner] = True
+            while len(self._tripped) > _MAX_TRIPPED:
+                self._tripped.popitem(last=False)
+            self.counts["watchdog_trips"] += 1
+            self.last_trip_silence_s = silence
+            self._drop_owner()
+
+    def _drop_owner(self) -> None:
+        """Lift the tool and zero the force at once (no ramp: nobody holds
+        the device, or it asked to let go)."""
+        if self.owner is not None:
+            try:
+                self.target.release()
+            except Exception:
+                self.counts["target_errors"] += 1
+        self.owner = None
+        self._force = (0.0, 0.0, 0.0)
+        self._force_t = None
+
+    def _now_ns(self) -> int:
+        return time.monotonic_ns() - self._epoch
+
+    def _reply(self, addr, msg, force, status, rate=0.0, steps=0) -> None:
+        data = P.pack_force(msg.sequence, msg.device_time_ns, self._now_ns(), force, status, rate, steps)
+        try:
+            self.sock.sendto(data, addr)
+            self.counts["replies"] += 1
+        except OSError:
+            self.counts["socket_errors"] += 1
+
+    def _handle(self, data: bytes, addr) -> None:
+        self.counts["datagrams"] += 1
+        try:
+            msg = P.unpack_device(data)
+        except P.ProtocolError as exc:
+            if exc.code == 0:  # not this protocol: no answer (no echo for a stray sender)
+                self.counts["ignored"] += 1
+                return
+            self.counts["refused"] += 1
+            try:
+                self.sock.sendto(P.pack_error(exc.sequence, exc.code, str(exc)), addr)
+            except OSError:
+                self.counts["socket_errors"] += 1
+            return
+        zero = (0.0, 0.0, 0.0)
+        status = P.STATUS_WATCHDOG if self._tripped.pop(addr, None) else 0
+        if self.owner is not None and addr != self.owner:
+            self.counts["busy"] += 1
+            return self._reply(addr, msg, zero, status | P.STATUS_BUSY)
+        if msg.flags & P.FLAG_RELEASE:
+            self.counts["releases"] += 1
+            self._drop_owner()
+            return self._reply(addr, msg, zero, status)
+        self.owner, self._last_seen = addr, time.monotonic()
+        try:
+            if msg.flags & P.FLAG_RESET:
+                self.target.reset()
+                self.counts["resets"] += 1
+            self.target.set_device(msg.position)
+            force, contact, st = self._read()
+        except Exception:
+            self.counts["no_loop"] += 1
+            self._force, self._force_t = zero, None
+            return self._reply(addr, msg, zero, status | P.STATUS_NO_LOOP)
+        rate, steps = float(st.get("rate_hz", 0.0)), int(st.get("steps", 0))
+        if st.get("status") == "fault":
+            self._force, self._force_t = zero, None  # §10.2: zero at once, as the loop does
+            return self._reply(addr, msg, zero, status | P.STATUS_FAULT, rate, steps)
+        if contact is not None:
+            status |= P.STATUS_CONTACT
+        limited = int(st.get("force_limited", 0))
+        if self._loop_limited is not None and limited > self._loop_limited:
+            status |= P.STATUS_FORCE_LIMITED
+        self._loop_limited = limited
+        out, cut = self._limit(force)
+        if cut:
+            status |= P.STATUS_FORCE_LIMITED
+            self.counts["bridge_limited"] += 1
+        self._reply(addr, msg, out, status, rate, steps)
+
+    def _limit(self, force) -> Tuple[Tuple[float, float, float], bool]:
+        """The force bounded in size and in change since the previous reply
+        (docs/haptics.md, limits)."""
+        if not all(math.isfinite(c) for c in force):
+            force = (0.0, 0.0, 0.0)
+        now = time.monotonic()
+        cut_rate = False
+        target, cut_size = _clamp(force, self.force_limit)
+        if self._force_t is not None:
+            target, cut_rate = _toward(self._force, target, self.force_rate_limit * (now - self._force_t))
+        target, again = _clamp(target, self.force_limit)
+        self._force, self._force_t = target, now
+        return target, cut_size or cut_rate or again
+
+    def _read_realtime(self):
+        t = self.target
+        return t.feedback_force(), t.contact_point(), t.stats()
+
+
+# -------------------------------------------------------------------- the demo
+def attach_bridge(app, port: int = DEFAULT_PORT, host: str = "127.0.0.1", **bridge_options):
+    """Run a :class:`Bridge` on the browser demo's loop for the app's
+    lifetime (``app`` from :func:`.server.create_app`): the page and the
+    device see one tissue and one tool; the device drives it while its
+    datagrams arrive. The running bridge is ``app.state.haptics``."""
+    inner = app.router.lifespan_context
+    demo = app.state.demo
+
+    @asynccontextmanager
+    async def lifespan(a):
+        async with inner(a) as state:
+            bridge = Bridge(HostTarget(lambda: demo.sim), host=host, port=port, **bridge_options).start()
+            app.state.haptics = bridge
+            try:
+                yield state
+            finally:
+                bridge.stop()
+
+    app.router.lifespan_context = lifespan
+    return app
+
+
+def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+                  watchdog_s: float = DEFAULT_WATCHDOG_S, force_limit: float = 8.0,
+                  force_rate_limit: float = 1000.0, viewer_port: Optional[int] = None,
+                  open_browser: bool = True, report_s: float = 5.0) -> int:
+    """``volspring haptics``: the bridge on ``model`` until Ctrl+C; with
+    ``viewer_port`` the browser demo too, on the same loop."""
+    if viewer_port is not None:
+        return _serve_with_viewer(model, host, port, watchdog_s, force_limit, force_rate_limit,
+                                  viewer_port, open_browser)
+    import volspring as vs
+    from .server.host import DEFAULTS, builtin_model
+
+    mesh, fixed, label = builtin_model(vs, model)
+    p = DEFAULTS
+    material = vs.Material(E=p["E"], nu=p["nu"], mass=p["mass"], skin=0.0)
+    print(f"volspring haptics: building {label} ({len(mesh.vertices)} surface nodes) ...", flush=True)
+    m = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=(0.0, 0.0, -9.81))
+    with vs.Realtime(m, rate_hz=p["rate_hz"], radius=p["radius"], tip_radius=p["tip_radius"],
+                     force_limit=force_limit, force_rate_limit=force_rate_limit) as rt:
+        with Bridge(rt, host=host, port=port, watchdog_s=watchdog_s) as bridge:
+            print(f"volspring haptics on udp://{host}:{bridge.port} (model {label}, loop "
+                  f"{rt.rate_hz:.0f} Hz, watchdog {watchdog_s * 1e3:g} ms, |F| <= {force_limit:g} N, "
+                  f"|dF/dt| <= {force_rate_limit:g} N/s); Ctrl+C to stop", flush=True)
+            try:
+                while True:
+                    time.sleep(report_s)
+                    s = bridge.stats()
+                    print(f"  datagrams {s.get('datagrams', 0)}, refused {s.get('refused', 0)}, "
+                          f"watchdog trips {s.get('watchdog_trips', 0)}, device {s['owner'] or '-'}, "
+                          f"loop {rt.stats()['rate_hz']:.0f} Hz, |F| {_norm(rt.feedback_force()):.3f} N",
+                          flush=True)
+            except KeyboardInterrupt:
+                pass
+    return 0
+
+
+def _serve_with_viewer(model, host, port, watchdog_s, force_limit, force_rate_limit, viewer_port,
+                       open_browser) -> int:
+    import webbrowser
+
+    import uvicorn
+
+    from .server.app import MAX_MESSAGE_BYTES, create_app, viewer_dir
+
+    if viewer_dir() is None:
+        raise SystemExit("the viewer's three.js is missing: in a source checkout run `make setup`; "
+                         "an installed wheel bundles it")
+    app = attach_bridge(create_app(model, host=host), port=port, host=host, watchdog_s=watchdog_s,
+                        force_limit=force_limit, force_rate_limit=force_rate_limit)
+    url = f"http://{host}:{viewer_port}/"
+    print(f"volspring haptics on udp://{host}:{port} and the viewer on {url} (model {model}; the "
+          f"device drives the tool while its datagrams arrive); Ctrl+C to stop", flush=True)
+    if open_browser:
+        threading.Timer(1.0, lambda: webbrowser.open(url)).start()
+    uvicorn.run(app, host=host, port=viewer_port, log_level="warning", ws_max_size=4 * MAX_MESSAGE_BYTES)
+    return 0
