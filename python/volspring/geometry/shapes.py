@@ -8,6 +8,7 @@ metres.
 - :func:`icosphere`: subdivided icosahedron
 - :func:`irregular_sphere`: scattered points on a sphere, irregular valences
 - :func:`breast`: a convex procedural adult female breast on a flat chest wall
+- :func:`breast_anatomical`: the breast with a nipple; :func:`areola_nodes` marks the areola
 - :func:`base_nodes`: mask of the vertices on a plane z = const (the chest wall)
 """
 from __future__ import annotations
@@ -18,7 +19,8 @@ import numpy as np
 
 from .mesh import Mesh, check
 
-__all__ = ["box", "cube", "icosphere", "irregular_sphere", "breast", "base_nodes"]
+__all__ = ["box", "cube", "icosphere", "irregular_sphere", "breast", "breast_anatomical", "areola_nodes",
+           "base_nodes"]
 
 
 # --------------------------------------------------------------------------
@@ -434,3 +436,46 @@ def base_nodes(mesh: Mesh, z: float = 0.0, tol: float = 1e-9) -> np.ndarray:
     e.g. the chest-wall nodes of :func:`breast` (rim included) or the
     bottom face of a cube (``z=-size/2``)."""
     return np.abs(mesh.vertices[:, 2] - z) <= tol
+
+
+#: The anatomical breast's landmarks, m: the nipple's height above the
+#: areola and its radius (adult nipples are about 1 cm across and project
+#: 4-6 mm), the areola's radius (3-5 cm across).
+NIPPLE_HEIGHT = 0.005
+NIPPLE_RADIUS = 0.0055
+AREOLA_RADIUS = 0.02
+
+
+def breast_anatomical(resolution: int = 22, nipple_height: float = NIPPLE_HEIGHT,
+                      nipple_radius: float = NIPPLE_RADIUS, **kwargs) -> Mesh:
+    """:func:`breast` (same frame, sizes and node count: about 2,450 with
+    the default ``resolution``) with a nipple on the areola mound: the dome
+    rises by ``nipple_height * exp(-(d / nipple_radius)**4)`` at the
+    in-plane distance ``d`` from the apex (a flat-topped bump with steep
+    sides). The surface is no longer convex, so it is for the solid model
+    (tetrahedra; the mass-spring Schemes A and B assume convex edges) and it
+    is triangulated along the rings, not by the convex hull. With the rings
+    about 4.5 mm apart the nipple is carried by the apex and the first two
+    rings: a landmark, not a resolved shape. :func:`areola_nodes` marks the
+    areola; :func:`base_nodes` the chest wall. ``kwargs`` go to :func:`breast`."""
+    if not (nipple_height >= 0 and nipple_radius > 0):
+        raise ValueError("nipple_height must be >= 0 and nipple_radius > 0 (m)")
+    kwargs.setdefault("convex", False)
+    mesh = breast(resolution=resolution, **kwargs)
+    v = np.array(mesh.vertices, dtype=np.float64)
+    apex = v[0, :2]  # breast() puts the apex first
+    d = np.linalg.norm(v[:, :2] - apex, axis=1)
+    dome = v[:, 2] > 0.0
+    v[dome, 2] += nipple_height * np.exp(-(d[dome] / nipple_radius) ** 4)
+    out = Mesh(v, np.asarray(mesh.faces))
+    check(out)
+    return out
+
+
+def areola_nodes(mesh: Mesh, radius: float = AREOLA_RADIUS) -> np.ndarray:
+    """Boolean mask of the dome vertices within ``radius`` (m, in the chest
+    wall's plane) of the apex of :func:`breast` or :func:`breast_anatomical`
+    (the highest vertex): the areola, for drawing it."""
+    v = np.asarray(mesh.vertices)
+    apex = v[int(np.argmax(v[:, 2])), :2]
+    return (np.linalg.norm(v[:, :2] - apex, axis=1) <= radius) & (v[:, 2] > 0.0)
