@@ -9,6 +9,7 @@ import numpy as np
 
 from . import _core
 from .geometry.mesh import Mesh
+from .tissue import Inclusion, Skin, inclusion_list, refinement_balls
 
 Material = _core.Material
 
@@ -96,14 +97,14 @@ _TET_CACHE: "dict" = {}
 _TET_CACHE_SIZE = 4
 
 
-def _tetrahedra(vertices: np.ndarray, faces: np.ndarray, tet_size):
+def _tetrahedra(vertices: np.ndarray, faces: np.ndarray, tet_size, refine=()):
     import hashlib
     from .geometry.tetra import tet_mesh_from_surface
     key = (hashlib.sha1(vertices.tobytes()).hexdigest(), hashlib.sha1(faces.tobytes()).hexdigest(),
-           vertices.shape, faces.shape, tet_size)
+           vertices.shape, faces.shape, tet_size, tuple(refine))
     hit = _TET_CACHE.pop(key, None)
     if hit is None:
-        hit = tet_mesh_from_surface(vertices, faces, target_size=tet_size)
+        hit = tet_mesh_from_surface(vertices, faces, target_size=tet_size, refine=refine)
     _TET_CACHE[key] = hit
     while len(_TET_CACHE) > _TET_CACHE_SIZE:
         _TET_CACHE.pop(next(iter(_TET_CACHE)))
@@ -114,12 +115,17 @@ class Model(_core.CoreModel):
     """The immutable model: mesh, estimated masses and stiffnesses, material.
 
     Model(mesh, material, fixed=None, scheme="solid", gravity=(0,0,0),
-          damping_mass=2.0, damping_stiffness=0.002, tet_size=None)
+          damping_mass=2.0, damping_stiffness=0.002, tet_size=None,
+          inclusions=None, skin=None)
 
     The default, ``scheme="solid"``, is linear elasticity on tetrahedra that
     gmsh fills the closed surface with (docs/model.md §13); the surface's
     vertices are its first nodes. ``tet_size`` (m) caps the interior
-    element size (default: about the mean edge, weighted by triangle area). The paper's surface
+    element size (default: about the mean edge, weighted by triangle area).
+    ``inclusions`` (a list of `volspring.Inclusion`: stiff lumps) and
+    ``skin`` (a `volspring.Skin` shell) make the tissue heterogeneous
+    (§15); the elements are made finer around each lump, and
+    ``with_inclusions`` moves lumps on the same elements. The paper's surface
     models are ``scheme="A"`` and ``scheme="B"`` (with their options
     discretisation="normal", column="through", normal_modulus="young",
     shear_layer=True).
@@ -131,8 +137,14 @@ class Model(_core.CoreModel):
     unit.
     """
 
-    def __new__(cls, mesh, material, fixed=None, scheme="solid", tet_size=None, **options):
+    def __new__(cls, mesh, material, fixed=None, scheme="solid", tet_size=None, inclusions=None, skin=None,
+                _tets=None, **options):
         mesh = _as_mesh(mesh)
+        inclusions = inclusion_list(inclusions)
+        if skin is not None and not isinstance(skin, Skin):
+            raise TypeError(f"skin is a {type(skin).__name__}; pass volspring.Skin(thickness, E)")
+        if scheme != "solid" and (inclusions or skin is not None):
+            raise ValueError("inclusions and skin are carried by the solid model: use scheme='solid' (the default)")
         ns = mesh.n_vertices
         f = _fixed_mask(fixed, ns)
         _near_origin(mesh)
@@ -159,12 +171,18 @@ class Model(_core.CoreModel):
                 size = 1.6 * float(np.sqrt((area ** 2).sum() / area.sum()))
             else:
                 size = float(tet_size)
-            points, tets = _tetrahedra(vertices, faces, size)
+            if _tets is not None:
+                points, tets = _tets
+            else:
+                points, tets = _tetrahedra(vertices, faces, size, refinement_balls(inclusions, size))
             if f is not None:
                 f = np.vstack([f, np.zeros((len(points) - ns, 3), bool)])
+            rows = np.array([inc.row(material.nu) for inc in inclusions], float).reshape(-1, 8)
             self = super().__new__(cls, vertices, faces, material, scheme="solid", fixed=f,
                                    points=np.ascontiguousarray(points), tets=np.ascontiguousarray(tets, np.int64),
-                                   **options)
+                                   inclusions=rows if len(rows) else None,
+                                   skin=None if skin is None else skin.triple(), **options)
+            self._tets = (points, tets)
         else:
             if tet_size is not None:
                 raise ValueError("tet_size applies to scheme='solid' only")
@@ -173,7 +191,37 @@ class Model(_core.CoreModel):
         self._options = dict(options, scheme=scheme)
         if tet_size is not None:
             self._options["tet_size"] = tet_size
+        if inclusions:
+            self._options["inclusions"] = inclusions
+        if skin is not None:
+            self._options["skin"] = skin
         return self
+
+    @property
+    def inclusions(self) -> tuple:
+        """The lumps of this model (tuple of `Inclusion`)."""
+        return self._options.get("inclusions", ())
+
+    @property
+    def skin(self):
+        """The skin shell, or None."""
+        return self._options.get("skin")
+
+    @property
+    def tetrahedra(self) -> np.ndarray:
+        """The solid's tetrahedra (T,4) over `points` (solid scheme only)."""
+        self._require_solid("tetrahedra")
+        return self._tets[1]
+
+    def with_inclusions(self, inclusions) -> "Model":
+        """The same model with other lumps, on the same tetrahedra (no new
+        mesh: fast, for moving a lump; docs/model.md §15.1). Lumps far from
+        where the elements were refined are resolved only as finely as the
+        elements there."""
+        self._require_solid("with_inclusions")
+        opts = dict(self._options)
+        opts["inclusions"] = inclusion_list(inclusions)
+        return Model(self._mesh, self.material, fixed=self.fixed_dofs, _tets=self._tets, **opts)
 
     def __init__(self, *args, **kwargs):
         pass
@@ -206,6 +254,10 @@ class Model(_core.CoreModel):
     def node_normal(self) -> np.ndarray:
         """Area-weighted unit normal of the surface vertices at rest, (n,3)."""
         return super().node_normal[: self.n_surface]
+
+    def _require_solid(self, what):
+        if self.scheme != "solid":
+            raise ValueError(f"{what}: only the solid model (scheme='solid', the default) has tetrahedra")
 
     def _require_support(self, what):
         if self.scheme == "solid" and not super().fixed_dofs.any():

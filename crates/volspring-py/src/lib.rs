@@ -138,6 +138,29 @@ where
     })
 }
 
+/// Inclusions as rows (centre x, y, z m; semi-axes x, y, z m; E Pa; ν),
+/// shape (k, 8); checked by the engine (§15.1).
+fn inclusion_rows(rows: Option<PyReadonlyArray2<f64>>) -> PyResult<Vec<vs::Inclusion>> {
+    let Some(rows) = rows else { return Ok(Vec::new()) };
+    let shape = rows.shape();
+    if shape[1] != 8 {
+        return Err(PyValueError::new_err(format!(
+            "inclusions must have shape (k, 8): centre (3) m, radii (3) m, E Pa, nu; got {shape:?}"
+        )));
+    }
+    Ok(rows
+        .as_array()
+        .rows()
+        .into_iter()
+        .map(|r| vs::Inclusion {
+            center: Vec3::new(r[0], r[1], r[2]),
+            radii: Vec3::new(r[3], r[4], r[5]),
+            youngs_modulus: r[6],
+            poisson_ratio: r[7],
+        })
+        .collect())
+}
+
 /// The immutable model (docs/model.md §2-§6).
 #[pyclass(name = "CoreModel", module = "volspring._core", frozen, subclass)]
 struct PyModel {
@@ -149,7 +172,8 @@ impl PyModel {
     #[new]
     #[pyo3(signature = (vertices, triangles, material, scheme="B", discretisation="normal", column="through",
                         normal_modulus="young", fixed=None, gravity=(0.0, 0.0, 0.0), damping_mass=2.0,
-                        damping_stiffness=0.002, shear_layer=true, points=None, tets=None))]
+                        damping_stiffness=0.002, shear_layer=true, points=None, tets=None, inclusions=None,
+                        skin=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -167,7 +191,14 @@ impl PyModel {
         shear_layer: bool,
         points: Option<PyReadonlyArray2<f64>>,
         tets: Option<PyReadonlyArray2<i64>>,
+        inclusions: Option<PyReadonlyArray2<f64>>,
+        skin: Option<(f64, f64, f64)>,
     ) -> PyResult<Self> {
+        if scheme != "solid" && (inclusions.is_some() || skin.is_some()) {
+            return Err(PyValueError::new_err(
+                "inclusions and skin are carried by the solid model: use scheme='solid' (docs/model.md §15)",
+            ));
+        }
         if scheme == "solid" {
             // §13: the surface's vertices are the first points of the tet mesh.
             let (Some(points), Some(tets)) = (points, tets) else {
@@ -176,7 +207,10 @@ impl PyModel {
                 ));
             };
             let ns = vertices.shape()[0];
-            return PyModel::solid(py, points, tets, triangles, ns, material, fixed, gravity, damping_mass, damping_stiffness);
+            return PyModel::solid(
+                py, points, tets, triangles, ns, material, fixed, gravity, damping_mass, damping_stiffness, inclusions,
+                skin,
+            );
         }
         let v = vec3s(&vertices, "vertices", None)?;
         let ts = triangles.shape();
@@ -228,6 +262,7 @@ impl PyModel {
             damping_mass,
             damping_stiffness,
             fixed: fixed_v,
+            ..Default::default()
         };
         let inner = material.inner;
         let model = py
@@ -374,7 +409,7 @@ impl PyModel {
     /// the outward `surface` triangles (m,3).
     #[staticmethod]
     #[pyo3(signature = (points, tets, surface, n_surface, material, fixed=None, gravity=(0.0, 0.0, 0.0),
-                        damping_mass=2.0, damping_stiffness=0.002))]
+                        damping_mass=2.0, damping_stiffness=0.002, inclusions=None, skin=None))]
     #[allow(clippy::too_many_arguments)]
     fn solid(
         py: Python<'_>,
@@ -387,6 +422,8 @@ impl PyModel {
         gravity: (f64, f64, f64),
         damping_mass: f64,
         damping_stiffness: f64,
+        inclusions: Option<PyReadonlyArray2<f64>>,
+        skin: Option<(f64, f64, f64)>,
     ) -> PyResult<Self> {
         let p = vec3s(&points, "points", None)?;
         let n = p.len();
@@ -397,6 +434,12 @@ impl PyModel {
             damping_mass,
             damping_stiffness,
             fixed: fixed_rows(fixed, n)?,
+            inclusions: inclusion_rows(inclusions)?,
+            skin: skin.map(|(thickness, youngs_modulus, poisson_ratio)| vs::Skin {
+                thickness,
+                youngs_modulus,
+                poisson_ratio,
+            }),
             ..Default::default()
         };
         // Assembling a solid takes seconds on a large mesh: let other Python
@@ -404,6 +447,13 @@ impl PyModel {
         let inner = material.inner;
         let model = py.detach(move || vs::Model::solid(p, t, s, n_surface, inner, options)).map_err(to_py)?;
         Ok(PyModel { inner: std::sync::Arc::new(model) })
+    }
+
+    /// Young's modulus of each tetrahedron with the inclusions mixed in
+    /// (docs/model.md §15.1), Pa, shape (T,); empty for Schemes A/B.
+    #[getter]
+    fn element_youngs_modulus<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.element_youngs_modulus)
     }
 
     /// Nodes `0..n_surface` are the surface's (all nodes in Schemes A/B).

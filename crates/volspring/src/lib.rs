@@ -18,14 +18,18 @@ pub mod material;
 pub mod model;
 pub mod realtime;
 pub mod shapes;
+pub mod skin;
 pub mod solid;
 pub mod solver;
 pub mod state;
+pub mod tissue;
 
 pub use error::{Error, Result};
 pub use geometry::{SurfaceMesh, Vec3};
 pub use contact::SphereTool;
 pub use material::Material;
+pub use skin::Skin;
+pub use tissue::Inclusion;
 pub use model::{ColumnLength, Discretisation, Model, ModelOptions, NormalModulus, Scheme};
 pub use solver::{solve_static, step_implicit, step_symplectic, ImplicitSettings, LinearSolver, MatrixUpdate};
 pub use state::State;

@@ -81,6 +81,10 @@ pub struct ModelOptions {
     pub damping_stiffness: f64,
     /// Fixed axes per node; empty means nothing fixed.
     pub fixed: Vec<[bool; 3]>,
+    /// Stiff inclusions (lumps) in the tissue, §15.1 (solid only).
+    pub inclusions: Vec<crate::tissue::Inclusion>,
+    /// A skin shell on the surface, §15.3 (solid only).
+    pub skin: Option<crate::skin::Skin>,
 }
 
 impl Default for ModelOptions {
@@ -95,6 +99,8 @@ impl Default for ModelOptions {
             damping_mass: 2.0,
             damping_stiffness: 0.002,
             fixed: Vec::new(),
+            inclusions: Vec::new(),
+            skin: None,
         }
     }
 }
@@ -152,6 +158,9 @@ pub struct Model {
     pub pairs: Vec<[usize; 2]>,
     /// Off-diagonal stiffness `K_ij` of each pair, N/m (`K_ji = K_ijᵀ`).
     pub pair_stiffness: Vec<Mat3>,
+    /// Young's modulus of each tetrahedron with the inclusions mixed in
+    /// (§15.1), Pa, shape (T,); empty for the surface schemes.
+    pub element_youngs_modulus: Vec<f64>,
 }
 
 impl Model {
@@ -159,6 +168,13 @@ impl Model {
         material.validate()?;
         let n = mesh.n_nodes();
         let fixed_dof = fixed_dofs(&options.fixed, n)?;
+        if !options.inclusions.is_empty() || options.skin.is_some() {
+            return Err(Error::Input(
+                "inclusions and skin are carried by the solid model (scheme 'solid', §15); \
+                 the surface schemes have no interior to hold them"
+                    .into(),
+            ));
+        }
         for (name, v) in [("damping_mass", options.damping_mass), ("damping_stiffness", options.damping_stiffness)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::Input(format!("{name} = {v} must be finite and >= 0")));
@@ -344,6 +360,7 @@ impl Model {
             n_surface: n,
             pairs: Vec::new(),
             pair_stiffness: Vec::new(),
+            element_youngs_modulus: Vec::new(),
         })
     }
 
@@ -431,6 +448,7 @@ impl Model {
             n_surface,
             pairs: Vec::new(),
             pair_stiffness: Vec::new(),
+            element_youngs_modulus: Vec::new(),
             mesh,
             material,
             options,
@@ -465,7 +483,15 @@ impl Model {
         }
         let fixed_dof = fixed_dofs(&options.fixed, n)?;
         options.scheme = Scheme::Solid;
-        let solid = crate::solid::assemble(&points, &tets, &material)?;
+        let moduli = crate::tissue::element_moduli(&points, &tets, &material, &options.inclusions)?;
+        let skin_blocks = match &options.skin {
+            Some(skin) => crate::skin::skin_blocks(
+                &SurfaceMesh { vertices: points[..surface_nodes].to_vec(), triangles: surface.clone() },
+                skin,
+            )?,
+            None => Vec::new(),
+        };
+        let solid = crate::solid::assemble(&points, &tets, &moduli, &skin_blocks)?;
         let node_mass: Vec<f64> = solid.node_volume.iter().map(|v| material.mass * v / solid.volume).collect();
         // Surface quantities (areas, normals) from the surface alone.
         let skin_mesh = SurfaceMesh { vertices: points[..surface_nodes].to_vec(), triangles: surface.clone() };
@@ -514,6 +540,7 @@ impl Model {
             n_surface: surface_nodes,
             pairs: solid.pairs,
             pair_stiffness: solid.blocks,
+            element_youngs_modulus: moduli.youngs_modulus(),
             mesh,
             material,
             options,

@@ -11,7 +11,7 @@ use std::collections::HashMap;
 
 use crate::error::{Error, Result};
 use crate::geometry::{Mat3, Vec3};
-use crate::material::Material;
+use crate::tissue::ElementModuli;
 
 /// The assembled solid: `K = Σ_e K_dev,e + Σ_a (κ/V_a) b_a b_aᵀ` (§13.2).
 pub struct SolidStiffness {
@@ -41,14 +41,27 @@ pub fn shape_gradients(x: [Vec3; 4]) -> (f64, [Vec3; 4]) {
     (vol, [-(g1 + g2 + g3), g1, g2, g3])
 }
 
-/// Assembles the solid's stiffness for `material` (§13.2): the deviatoric
-/// part per element, `K_kl = G V_e ((g_k·g_l) I + g_l g_kᵀ - ⅔ g_k g_lᵀ)`,
-/// and the volumetric part from the nodally averaged dilatation
-/// `θ̄_a = (1/V_a) Σ_{e∋a} (V_e/4) θ_e` with energy `½ κ V_a θ̄_a²`.
-pub fn assemble(points: &[Vec3], tets: &[[usize; 4]], material: &Material) -> Result<SolidStiffness> {
+/// Assembles the solid's stiffness for the element moduli `moduli` (§13.2,
+/// §15.2): the deviatoric part per element,
+/// `K_kl = G_e V_e ((g_k·g_l) I + g_l g_kᵀ - ⅔ g_k g_lᵀ)`, and the
+/// volumetric part from the nodally averaged dilatation
+/// `θ̄_a = (1/V_a) Σ_{e∋a} (V_e/4) θ_e` with energy `½ κ_a V_a θ̄_a²`, where
+/// `κ_a = (1/V_a) Σ_{e∋a} (V_e/4) κ_e` (uniform tissue: `κ_a = κ`).
+/// `extra` blocks `(i, j, K_ij)`, `i <= j` (the skin's, §15.3) are added.
+pub fn assemble(
+    points: &[Vec3],
+    tets: &[[usize; 4]],
+    moduli: &ElementModuli,
+    extra: &[(usize, usize, Mat3)],
+) -> Result<SolidStiffness> {
     let n = points.len();
-    let g_mod = material.shear_modulus();
-    let kappa = material.bulk_modulus();
+    if moduli.shear.len() != tets.len() || moduli.bulk.len() != tets.len() {
+        return Err(Error::Input(format!(
+            "{} element moduli for {} tetrahedra",
+            moduli.shear.len().min(moduli.bulk.len()),
+            tets.len()
+        )));
+    }
     let mut node_volume = vec![0.0; n];
     let mut grads: Vec<(f64, [Vec3; 4])> = Vec::with_capacity(tets.len());
     let mut total = 0.0;
@@ -83,7 +96,7 @@ pub fn assemble(points: &[Vec3], tets: &[[usize; 4]], material: &Material) -> Re
         }
     };
     // §13.2 deviatoric part.
-    for (tet, (vol, g)) in tets.iter().zip(&grads) {
+    for ((tet, (vol, g)), &g_mod) in tets.iter().zip(&grads).zip(&moduli.shear) {
         for k in 0..4 {
             for l in 0..4 {
                 let m = g_mod
@@ -97,9 +110,12 @@ pub fn assemble(points: &[Vec3], tets: &[[usize; 4]], material: &Material) -> Re
     // §13.2 volumetric part: b_a has one 3-vector per node i of the
     // elements around a, b_{a,i} = Σ_{e∋a,i} (V_e/4) g_{e,i}.
     let mut node_tets: Vec<Vec<usize>> = vec![Vec::new(); n];
+    // §15.2: the bulk modulus of node a's share of volume, V_a κ_a.
+    let mut node_bulk_volume = vec![0.0; n];
     for (t, tet) in tets.iter().enumerate() {
         for &a in tet {
             node_tets[a].push(t);
+            node_bulk_volume[a] += grads[t].0 / 4.0 * moduli.bulk[t];
         }
     }
     let mut b: Vec<(usize, Vec3)> = Vec::new();
@@ -115,7 +131,8 @@ pub fn assemble(points: &[Vec3], tets: &[[usize; 4]], material: &Material) -> Re
                 }
             }
         }
-        let c = kappa / node_volume[a];
+        // κ_a / V_a = (V_a κ_a) / V_a².
+        let c = node_bulk_volume[a] / (node_volume[a] * node_volume[a]);
         for &(i, bi) in &b {
             for &(j, bj) in &b {
                 add(i, j, c * bi * bj.transpose());
@@ -123,6 +140,12 @@ pub fn assemble(points: &[Vec3], tets: &[[usize; 4]], material: &Material) -> Re
         }
     }
 
+    for &(i, j, m) in extra {
+        if i.max(j) >= n {
+            return Err(Error::Input(format!("an added stiffness block refers to node {} of {n}", i.max(j))));
+        }
+        add(i, j, m);
+    }
     let mut diagonal = vec![Mat3::zeros(); n];
     let mut off: Vec<([usize; 2], Mat3)> = Vec::with_capacity(blocks.len());
     for ((i, j), m) in blocks {

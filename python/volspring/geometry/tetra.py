@@ -86,7 +86,7 @@ def _mean_edge_length(V, F):
 
 
 def tet_mesh_from_surface(vertices, faces, target_size=None,
-                          keep_surface=True, optimize=True,
+                          keep_surface=True, optimize=True, refine=(),
                           ) -> Tuple[np.ndarray, np.ndarray]:
     """Tetrahedralise the interior of a closed triangle surface with gmsh.
 
@@ -106,6 +106,10 @@ def tet_mesh_from_surface(vertices, faces, target_size=None,
         from the input vertices).
     optimize : bool
         Run gmsh's tetrahedral quality optimiser (boundary nodes never move).
+    refine : sequence of (x, y, z, radius, size)
+        Balls (m) inside which the elements are at most ``size`` (m),
+        growing back to ``target_size`` over one more radius outside: where
+        a stiff inclusion sits (docs/model.md §15.1).
 
     Returns
     -------
@@ -144,6 +148,17 @@ def tet_mesh_from_surface(vertices, faces, target_size=None,
         gmsh.option.setNumber("Mesh.CharacteristicLengthMax",
                               float(target_size))
         gmsh.option.setNumber("Mesh.Optimize", 1 if optimize else 0)
+        balls = []
+        for x, y, z, radius, size in refine:
+            b = gmsh.model.mesh.field.add("Ball")
+            for name, v in (("XCenter", x), ("YCenter", y), ("ZCenter", z), ("Radius", radius),
+                            ("Thickness", radius), ("VIn", size), ("VOut", float(target_size))):
+                gmsh.model.mesh.field.setNumber(b, name, float(v))
+            balls.append(b)
+        if balls:
+            m = gmsh.model.mesh.field.add("Min")
+            gmsh.model.mesh.field.setNumbers(m, "FieldsList", balls)
+            gmsh.model.mesh.field.setAsBackgroundMesh(m)
         if keep_surface:
             loop = gmsh.model.geo.addSurfaceLoop([1])
             gmsh.model.geo.addVolume([loop])
