@@ -220,6 +220,9 @@ def cmd_simulate(args):
 
 
 def cmd_bench(args):
+    if args.peers:  # MuJoCo and Bullet on the same scenes (validation/peers.py)
+        from ..validation.peers import bench
+        return bench(quick=args.quick, as_json=args.json)
     from ..geometry import shapes
     from ..core import Material, Model, Simulation
     cases = [("cube n=20", shapes.cube(n=20), None), ("cube n=40", shapes.cube(n=40), None),
@@ -403,6 +406,9 @@ def main(argv=None) -> int:
     q.add_argument("--steps", type=_COUNT, default=300)
     q.add_argument("--quick", action="store_true")
     q.add_argument("--json", action="store_true")
+    q.add_argument("--peers", action="store_true",
+                   help="time MuJoCo flex and Bullet soft bodies on the same scenes, dt and material, one thread "
+                        "(pip install 'volspring[peers]'); --steps does not apply")
     q.set_defaults(func=cmd_bench)
     q = sub.add_parser("press", help="static indentation by a rigid sphere (the fingertip tool)")
     q.add_argument("--shape", default="breast", help="breast | cube | sphere | block (0.2 x 0.2 x 0.1 m)")
