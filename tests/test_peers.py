@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from volspring.apps import cli
+from volspring.validation import peer_engines as engines
 from volspring.validation import peers
 
 
@@ -32,15 +33,15 @@ def test_missing_extra_is_one_line_naming_the_install(monkeypatch, capsys, missi
 
 @pytest.fixture(scope="module")
 def scene():
-    return peers.make_scene("cube", 4)  # 98 surface nodes: quick to build in every engine
+    return engines.make_scene("cube", 4)  # 98 surface nodes: quick to build in every engine
 
 
 def _peer_factories(scene):
     pytest.importorskip("mujoco")
     pytest.importorskip("pybullet")
-    return {"mujoco": lambda: peers.MujocoFlex(scene, "discrete"),
-            "bullet-neo-hookean": lambda: peers.Bullet(scene, "neo-hookean"),
-            "bullet-springs": lambda: peers.Bullet(scene, "springs")}
+    return {"mujoco": lambda: engines.MujocoFlex(scene, "discrete"),
+            "bullet-neo-hookean": lambda: engines.Bullet(scene, "neo-hookean"),
+            "bullet-springs": lambda: engines.Bullet(scene, "springs")}
 
 
 @pytest.mark.parametrize("which", ["mujoco", "bullet-neo-hookean", "bullet-springs"])
@@ -67,19 +68,19 @@ def test_peer_sags_under_gravity_and_stays_bounded(scene, which):
 
 def test_peers_run_on_volspring_solid_mesh(scene):
     # The solid model's own tetrahedra: same node count, surface first.
-    e = peers.Volspring(scene, "solid", "real-time")
+    e = engines.Volspring(scene, "solid", "real-time")
     assert e.model.n_points == len(scene.points)
     assert np.array_equal(scene.points[: len(scene.vertices)], scene.vertices)
 
 
-class _Exploding(peers.Engine):
+class _Exploding(engines.Engine):
     label, nodes = "exploding", 1
 
     def __init__(self, n):
         self.n = n
 
     def step(self, steps):
-        self.time += steps * peers.DT
+        self.time += steps * engines.DT
 
     def surface_displacement(self):
         return np.full((self.n, 3), np.nan)
