@@ -7,5 +7,5 @@ in docs/ (not part of the library's face; nothing in the library imports it).
 - :mod:`.stability`: the stable time-step table (docs/stability.md);
 - :mod:`.experiments`: the paper's modulus extraction (Table 1).
 - :mod:`.peers`: ``volspring bench --peers``, the cost of a step against MuJoCo and
-  Bullet on the same scenes (docs/performance.md).
+  Bullet on the same scenes (docs/performance.md); :mod:`.peer_engines` builds them.
 """
