@@ -1,4 +1,4 @@
-"""The `volspring` command: info, simulate, modulus, bench, demo."""
+"""The `volspring` command: info, simulate, modulus, bench, demo, haptics."""
 from __future__ import annotations
 
 import argparse
@@ -347,6 +347,14 @@ def cmd_demo(args):
                  allow_origins=args.allow_origin) or 0
 
 
+def cmd_haptics(args):
+    from .haptics import serve_haptics
+    return serve_haptics(model=args.model, host=args.host, port=args.port, watchdog_s=args.watchdog_ms / 1e3,
+                         force_limit=args.force_limit, force_rate_limit=args.force_rate_limit,
+                         viewer_port=args.viewer_port if args.viewer else None,
+                         open_browser=not args.no_browser)
+
+
 def cmd_validate(args):
     from ..validation.validate import run
     _check_out_dir("--out", args.out)
@@ -433,6 +441,20 @@ def main(argv=None) -> int:
                    help="also accept pages from this origin (e.g. http://localhost:3000); repeatable. "
                         "By default only the server's own pages may connect")
     q.set_defaults(func=cmd_demo)
+    q = sub.add_parser("haptics", help="serve a haptic device over UDP (docs/haptics.md)")
+    q.add_argument("--model", default="breast", help="breast | cube | sphere | a mesh file")
+    q.add_argument("--host", default="127.0.0.1")
+    q.add_argument("--port", type=_ranged(int, 1, 65535, what="a port number"), default=7777, help="UDP port")
+    q.add_argument("--watchdog-ms", type=_ranged(float, 1.0, 10000.0), default=50.0,
+                   help="silence after which the tool is released and the force zeroed, ms")
+    q.add_argument("--force-limit", type=_POSITIVE, default=8.0,
+                   help="largest force sent to the device, N (a Touch renders 3.3 N: lower it there)")
+    q.add_argument("--force-rate-limit", type=_POSITIVE, default=1000.0,
+                   help="largest change of the force between replies, N/s")
+    q.add_argument("--viewer", action="store_true", help="also serve the browser viewer on the same loop")
+    q.add_argument("--viewer-port", type=_ranged(int, 1, 65535, what="a port number"), default=8000)
+    q.add_argument("--no-browser", action="store_true", help="with --viewer: do not open a browser")
+    q.set_defaults(func=cmd_haptics)
     q = sub.add_parser("validate", help="reproduce the paper's section 4 and compare with FEM; writes a report")
     q.add_argument("--out", default="validation", help="output directory")
     q.add_argument("--quick", action="store_true", help="small meshes (a few minutes)")

@@ -246,15 +246,14 @@ class Bridge:
         self._force = (0.0, 0.0, 0.0)
         self._force_t = None
 
-    def _now_ns(self) -> int:
-        return time.monotonic_ns() - self._epoch
-
-    def _reply(self, addr, msg, force, status, rate=0.0, steps=0) -> None:
-        data = P.pack_force(msg.sequence, msg.device_time_ns, self._now_ns(), force, status, rate, steps)
+    def _reply(self, addr, msg, force, status, rate=0.0, steps=0, t_ns=None) -> None:
+        t_ns = time.monotonic_ns() if t_ns is None else t_ns
+        data = P.pack_force(msg.sequence, msg.device_time_ns, t_ns - self._epoch, force, status, rate, steps)
+        self.counts["replies"] += 1  # before the send: the device may read the stats once it has its reply
         try:
             self.sock.sendto(data, addr)
-            self.counts["replies"] += 1
         except OSError:
+            self.counts["replies"] -= 1
             self.counts["socket_errors"] += 1
 
     def _handle(self, data: bytes, addr) -> None:
@@ -287,6 +286,7 @@ class Bridge:
                 self.counts["resets"] += 1
             self.target.set_device(msg.position)
             force, contact, st = self._read()
+            t_ns = time.monotonic_ns()  # the reply's bridge time: when the loop was read
         except Exception:
             self.counts["no_loop"] += 1
             self._force, self._force_t = zero, None
@@ -301,18 +301,17 @@ class Bridge:
         if self._loop_limited is not None and limited > self._loop_limited:
             status |= P.STATUS_FORCE_LIMITED
         self._loop_limited = limited
-        out, cut = self._limit(force)
+        out, cut = self._limit(force, (t_ns - self._epoch) * 1e-9)
         if cut:
             status |= P.STATUS_FORCE_LIMITED
             self.counts["bridge_limited"] += 1
-        self._reply(addr, msg, out, status, rate, steps)
+        self._reply(addr, msg, out, status, rate, steps, t_ns)
 
-    def _limit(self, force) -> Tuple[Tuple[float, float, float], bool]:
+    def _limit(self, force, now: float) -> Tuple[Tuple[float, float, float], bool]:
         """The force bounded in size and in change since the previous reply
-        (docs/haptics.md, limits)."""
+        at ``now`` (s since the bridge started, the clock of its replies; docs/haptics.md, limits)."""
         if not all(math.isfinite(c) for c in force):
             force = (0.0, 0.0, 0.0)
-        now = time.monotonic()
         cut_rate = False
         target, cut_size = _clamp(force, self.force_limit)
         if self._force_t is not None:

@@ -15,7 +15,7 @@ it (``include/volspring_haptics.h`` is the C twin of this module)::
       0  char[4]  magic "VSHP"          4  uint8   version (1)
       5  uint8    type (2 = FORCE)      6  uint16  status (STATUS_* bits)
       8  uint64   sequence (echoed)     16 uint64  device time, ns (echoed)
-      24 uint64   bridge time, ns (bridge's monotonic clock, when the reply was made)
+      24 uint64   bridge time, ns since the bridge started, when it read the loop for this reply
       32 float64  fx, fy, fz, N (the force on the device)
       56 float32  loop rate, Hz         60 uint32  loop steps (mod 2^32)
 
