@@ -35,7 +35,8 @@ from typing import Optional
 import numpy as np
 
 from .host import DEFAULTS, SimulationHost, builtin_model, fixed_region, retire
-from .protocol import MAX_MESSAGE_BYTES, BadMessage, parse_message, shown
+from .protocol import MAX_MESSAGE_BYTES, TRAINER_MESSAGES, BadMessage, parse_message, shown
+from .training import end_case, handle_trainer
 
 __all__ = ["create_app", "serve", "free_port", "ServerThread", "WEB_DIR", "viewer_dir", "MAX_UPLOAD_BYTES",
            "MAX_UPLOAD_NODES", "LOCAL_HOSTS", "MAX_QUEUED_BYTES", "SEND_TIMEOUT", "STREAM_HZ",
@@ -257,6 +258,7 @@ class _Demo:
         self.task = None
         self.probe_owner = None
         self.building: Optional[asyncio.Lock] = None  # held while a model change is built
+        self.trainer = None  # the palpation trainer's case in progress (training.TrainerSession)
 
     # ------------------------------------------------------------------ lifetime
     async def startup(self):
@@ -293,6 +295,8 @@ class _Demo:
             return last_state
         self.counter += 1
         data = self.sim.frame(self.counter)
+        if self.trainer is not None:
+            self.trainer.sample(data)
         if data is not None:
             for c in clients:
                 c.send_frame(data)
@@ -328,10 +332,17 @@ class _Demo:
         while the current model serves, then swap it in and tell every
         client. Raises what ``build`` raises; then nothing changed."""
         async with self.building:
-            built = await asyncio.to_thread(build)
+            # the pages show a rebuilding state (1-3 s for the breast) until the topology or an error
+            self.everyone(dict(type="building", active=True))
+            try:
+                built = await asyncio.to_thread(build)
+            except Exception:
+                self.everyone(dict(type="building", active=False))
+                raise
             try:
                 old = self.sim.install(built)
             except Exception:
+                self.everyone(dict(type="building", active=False))
                 await asyncio.to_thread(built.rt.stop)
                 raise
             # no await between the swap and the announcement: no frame of the
@@ -339,6 +350,7 @@ class _Demo:
             self.probe_owner = None
             self.everyone(self.sim.topology())
             self.everyone(self.sim.state())
+            self.everyone(dict(type="building", active=False))
             if old is not None:
                 await asyncio.to_thread(retire, old)
 
@@ -347,6 +359,28 @@ class _Demo:
             await self.change_model(lambda: self.sim.build(**changes))
         except Exception as exc:
             client.send_text(dict(type="error", message=f"the model could not be rebuilt: {exc}"))
+
+    async def reset(self, client):
+        """Back to the starting parameters (DEFAULTS and the app's own), same
+        mesh, no trainer case."""
+        start = dict(DEFAULTS)
+        start.update(self.params)
+        if self.trainer is not None:
+            await end_case(self)
+        await self.rebuild(client, **start)
+
+    async def switch_model(self, client, name: str):
+        """Serve a built-in model instead (ends a trainer case)."""
+        def build():
+            mesh, fixed, label = builtin_model(self.backend, name)
+            return self.sim.build(mesh, fixed, label, inclusions=())
+        try:
+            await self.change_model(build)
+        except Exception as exc:
+            client.send_text(dict(type="error", message=f"the model could not be built: {exc}"))
+            return
+        if self.trainer is not None:
+            await end_case(self)
 
     # ------------------------------------------------------------------ messages
     async def handle(self, client, msg):
@@ -371,7 +405,13 @@ class _Demo:
         elif kind == "gravity":
             await self.rebuild(client, gravity=msg["on"])
         elif kind == "reset":
-            await self.rebuild(client)
+            await self.reset(client)
+        elif kind == "tip_radius":
+            await self.rebuild(client, tip_radius=msg["r"])
+        elif kind == "model":
+            await self.switch_model(client, msg["name"])
+        elif kind in TRAINER_MESSAGES:
+            await handle_trainer(self, client, msg)
         elif kind == "weights":
             sim.set_weights(msg["mode"])
             self.everyone(sim.state())
@@ -414,6 +454,8 @@ class _Demo:
         client = _Client(ws, send_timeout=self.send_timeout)
         client.send_text(self.sim.topology())
         client.send_text(self.sim.state())
+        if self.trainer is not None:
+            client.send_text(self.trainer.public())
         self.clients.add(client)
         sender = asyncio.create_task(client.sender())
         receiver = asyncio.create_task(self._receive(client))
@@ -617,10 +659,11 @@ def create_app(model="breast", backend=None, stream_hz: float = STREAM_HZ, web_d
     return app
 
 
-def serve(model: str = "breast", host: str = "127.0.0.1", port: int = 8000,
+def serve(model: str = "anatomical", host: str = "127.0.0.1", port: int = 8000,
           open_browser: bool = True, allow_origins=(), **params) -> None:
     """Run the demo until interrupted: print the URL, open a browser unless
-    ``open_browser=False``. ``model`` is ``"breast"``, ``"cube"``,
+    ``open_browser=False``. ``model`` is ``"anatomical"`` (the breast with a
+    nipple), ``"breast"`` (the plain dome), ``"cube"``,
     ``"sphere"`` or a mesh file path; ``allow_origins`` as in :func:`create_app`."""
     import uvicorn
 

@@ -16,10 +16,14 @@ from .protocol import BadMessage, pack_frame, shown
 __all__ = ["DEFAULTS", "MODELS", "Built", "SimulationHost", "builtin_model", "fixed_region", "retire"]
 
 #: Built-in model names (anything else is read as a mesh file path).
-MODELS = ("breast", "cube", "sphere")
+MODELS = ("breast", "anatomical", "cube", "sphere")
 #: Starting parameters of the hosted simulation.
 DEFAULTS = dict(E=3000.0, nu=0.45, mass=0.5, scheme="solid", gravity=True, weights="runtime",
-                radius=0.02, rate_hz=1000.0, tip_radius=0.008)
+                radius=0.02, rate_hz=1000.0, tip_radius=0.008, inclusions=())
+#: Parameters a rebuild can change on the same model, without filling the
+#: surface with tetrahedra again: the lumps (the same tetrahedra take new
+#: moduli, ``Model.with_inclusions``) and the tool (a new loop only).
+SAME_TETRAHEDRA = ("inclusions", "tip_radius")
 
 
 def fixed_region(vertices: np.ndarray, mode: str = "fraction", value: float = 0.1,
@@ -55,6 +59,9 @@ def builtin_model(vs, name: str):
     if name == "breast":
         mesh = vs.shapes.breast()
         return mesh, np.asarray(vs.shapes.base_nodes(mesh), bool), "breast"
+    if name == "anatomical":
+        mesh = vs.shapes.breast_anatomical()
+        return mesh, np.asarray(vs.shapes.base_nodes(mesh), bool), "anatomical"
     if name == "cube":
         mesh = vs.shapes.cube(n=10, size=0.1)
         z = mesh.vertices[:, 2]
@@ -121,12 +128,23 @@ class SimulationHost:
         with self.lock:
             p = dict(self.params)
             p.update(changes)
+            same = mesh is None and self.model is not None and set(changes) <= set(SAME_TETRAHEDRA)
             if mesh is None:
                 mesh, fixed, label = self.mesh, self.fixed, self.label
+            current = self.model
         vs = self.vs
-        material = vs.Material(E=float(p["E"]), nu=float(p["nu"]), mass=float(p["mass"]), skin=0.0)
-        gravity = (0.0, 0.0, -9.81) if p["gravity"] else (0.0, 0.0, 0.0)
-        model = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=gravity)
+        if same:
+            model = current
+        else:
+            material = vs.Material(E=float(p["E"]), nu=float(p["nu"]), mass=float(p["mass"]), skin=0.0)
+            gravity = (0.0, 0.0, -9.81) if p["gravity"] else (0.0, 0.0, 0.0)
+            model = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=gravity)
+        if ("inclusions" in changes) if same else p.get("inclusions"):
+            # the lumps on the tissue's own tetrahedra (docs/model.md §15): a new
+            # case or a moved lump costs a fraction of a second, and the loop keeps
+            # the plain model's rate (a mesh refined around the lumps halves it)
+            from ..trainer import case_lumps
+            model = model.with_inclusions(case_lumps(vs, {"lumps": p.get("inclusions") or ()}))
         rt = vs.Realtime(model, rate_hz=float(p["rate_hz"]), radius=float(p["radius"]),
                          weights=p["weights"], tip_radius=float(p["tip_radius"]))
         return Built(mesh, np.asarray(fixed, bool), label, p, dict(changes), model, rt)
@@ -145,6 +163,8 @@ class SimulationHost:
             self.mesh, self.fixed, self.label = built.mesh, built.fixed, built.label
             self.model, self.rt = built.model, built.rt
             self.rest = np.asarray(built.model.rest_positions, np.float32)
+            self.areola = (np.asarray(self.vs.shapes.areola_nodes(built.mesh), bool)
+                           if built.label == "anatomical" else None)
             self.triangles = np.asarray(built.model.triangles, np.int64)
             self.generation += 1
         return old
@@ -211,6 +231,7 @@ class SimulationHost:
             return dict(type="topology", generation=self.generation, label=self.label,
                         n=int(len(self.rest)), triangles=self.triangles.ravel().tolist(),
                         fixed=self.fixed.astype(int).tolist(),
+                        **({} if self.areola is None else dict(areola=self.areola.astype(int).tolist())),
                         rest=np.round(self.rest.astype(np.float64), 6).ravel().tolist())
 
     def stats(self) -> Dict[str, float]:

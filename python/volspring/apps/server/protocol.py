@@ -16,10 +16,26 @@ Client -> server messages (JSON objects, at most :data:`MAX_MESSAGE_BYTES`)::
     {"type": "scheme", "scheme": "solid" | "A" | "B"}    {"type": "weights", "mode": "uniform" | "runtime"}
     {"type": "radius", "r": ..}   {"type": "gravity", "on": true | false}   {"type": "reset"}
     {"type": "ping"}   {"type": "ack"} (after each frame: turns on flow control for this client)
+    {"type": "reset"} rebuilds with the server's starting parameters (and ends a trainer case)
+    {"type": "tip_radius", "r": ..}   (the fingertip sphere's radius, m)
+    {"type": "model", "name": "anatomical" | "breast"}   (the anatomical breast or the plain dome)
+
+The palpation trainer (:mod:`volspring.apps.trainer`; the lumps stay on the
+server until "reveal")::
+
+    {"type": "case_new", "seed": 7, "lumps": 2, "shape": "anatomical" | "dome"}  (lumps, shape optional)
+    {"type": "case_load", "case": {...a case file, see volspring.apps.trainer.case...}}
+    {"type": "mark", "position": [x, y, z]}  (rest coordinates on the skin, m)
+    {"type": "unmark", "index": k}   {"type": "reveal"}   {"type": "score"}
+    {"type": "case_save"} (after reveal: the case file)   {"type": "case_end"}
 
 Server -> client text messages: ``{"type": "topology", ...}``,
 ``{"type": "state", ...}`` (parameters and stats, about once a second and
-after a change), ``{"type": "error", "message": ...}``, ``{"type": "pong"}``.
+after a change), ``{"type": "error", "message": ...}``, ``{"type": "pong"}``,
+``{"type": "building", "what": ...}`` (a model change started; the next
+topology or an error ends it), ``{"type": "case", ...}`` (the trainer: marks,
+time; after reveal also the lumps and the score) and ``{"type": "case_file",
+"case": {...}}``.
 """
 from __future__ import annotations
 
@@ -41,12 +57,17 @@ HEADER_BYTES = struct.calcsize(FRAME_HEADER)
 #: Largest client message accepted (larger ones get an error).
 MAX_MESSAGE_BYTES = 64 * 1024
 #: Accepted ranges of the numeric parameters a page may set.
-LIMITS = dict(E=(1.0, 1.0e7), nu=(0.0, 0.495), mass=(1e-4, 100.0), radius=(1e-4, 0.5))
+LIMITS = dict(E=(1.0, 1.0e7), nu=(0.0, 0.495), mass=(1e-4, 100.0), radius=(1e-4, 0.5),
+              tip_radius=(0.002, 0.03))
 #: Largest distance of a probe position from the origin, m.
 MAX_PROBE_DISTANCE = 10.0
+#: The trainer's messages (handled by :mod:`.training`).
+TRAINER_MESSAGES = ("case_new", "case_load", "mark", "unmark", "reveal", "score", "case_save", "case_end")
 #: Every message type a client may send.
 MESSAGE_TYPES = ("probe", "release", "material", "scheme", "weights", "radius", "gravity",
-                 "reset", "ping", "ack")
+                 "reset", "ping", "ack", "tip_radius", "model") + TRAINER_MESSAGES
+#: Largest seed a page may ask for.
+MAX_SEED = 2**31 - 1
 _STATS = ("rate_hz", "step_median_us", "step_p99_us", "volume_deviation_percent", "time", "overruns")
 
 
@@ -146,6 +167,44 @@ def _gravity(msg):
     return dict(type="gravity", on=on)
 
 
+def _integer(msg, key, lo, hi, required=True):
+    if key not in msg and not required:
+        return None
+    v = msg.get(key)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise BadMessage(f"'{msg.get('type')}' needs {key!r}: a whole number from {lo} to {hi}")
+    if not lo <= v <= hi:
+        raise BadMessage(f"field {key!r} = {v} is out of range [{lo}, {hi}]")
+    return v
+
+
+def _case_new(msg):
+    from ..trainer import MAX_LUMPS, SHAPES
+    out = dict(type="case_new", seed=_integer(msg, "seed", 0, MAX_SEED))
+    n = _integer(msg, "lumps", 1, MAX_LUMPS, required=False)
+    if n is not None:
+        out["lumps"] = n
+    if msg.get("shape") is not None:
+        out["shape"] = _choice(msg, "shape", SHAPES, "the case's 'shape'")
+    return out
+
+
+def _case_load(msg):
+    from ..trainer import CaseError, validate_case
+    try:
+        return dict(type="case_load", case=validate_case(msg.get("case")))
+    except CaseError as exc:
+        raise BadMessage(f"the case cannot be loaded: {exc}") from None
+
+
+def _mark(msg):
+    try:
+        p = _probe(dict(msg, type="probe"))["position"]
+    except BadMessage as exc:  # the same checks as a probe, in the mark's words
+        raise BadMessage(str(exc).replace("'probe'", "'mark'").replace("probe position", "mark position")) from None
+    return dict(type="mark", position=p)
+
+
 _PARSERS = {
     "probe": _probe,
     "material": _material,
@@ -153,6 +212,12 @@ _PARSERS = {
     "weights": lambda m: dict(type="weights", mode=_choice(m, "mode", ("uniform", "runtime"), "'weights' mode")),
     "radius": lambda m: dict(type="radius", r=_number(m, "r", *LIMITS["radius"])),
     "gravity": _gravity,
+    "tip_radius": lambda m: dict(type="tip_radius", r=_number(m, "r", *LIMITS["tip_radius"])),
+    "model": lambda m: dict(type="model", name=_choice(m, "name", ("anatomical", "breast"), "'model' name")),
+    "case_new": _case_new,
+    "case_load": _case_load,
+    "mark": _mark,
+    "unmark": lambda m: dict(type="unmark", index=_integer(m, "index", 0, 10_000)),
 }
 
 
@@ -172,7 +237,7 @@ def parse_message(text: str) -> Dict[str, Any]:
     kind = msg.get("type")
     if not isinstance(kind, str):
         raise BadMessage("a message needs a string field 'type'")
-    if kind in ("release", "reset", "ping", "ack"):
+    if kind in ("release", "reset", "ping", "ack", "reveal", "score", "case_save", "case_end"):
         return dict(type=kind)
     if kind in _PARSERS:
         return _PARSERS[kind](msg)
