@@ -108,9 +108,11 @@ def _measure(engine: Engine, scene: Scene, repeats: int, settle_time: float, bud
         first = time.process_time() - t0
         settle = int(round(settle_time / DT)) - 1
         if first * settle < budget_s:
-            # The bodies still ring at settle_time (lightly damped): the sag
-            # is the mean over its last fifth, a period or more of the ringing.
-            window, reads = settle // 5, 10
+            # The bodies still ring at settle_time (lightly damped, a period
+            # of about 0.15 s on the cube): the sag is the mean over the last
+            # half, two periods, read every 10 ms.
+            window = settle // 2
+            reads = max(1, window // 10)
             engine.step(settle - window)
             sags = []
             for k in range(reads):
@@ -157,7 +159,7 @@ def static_sag_mm(scene: Scene) -> float:
     return float(-u[scene.top, 2].mean() * 1e3)
 
 
-def run(cases=(("cube", 10), ("cube", 20), ("breast", None)), repeats: int = 5, settle_time: float = 0.5,
+def run(cases=(("cube", 10), ("cube", 20), ("breast", None)), repeats: int = 5, settle_time: float = 0.6,
         progress: Optional[Callable[[str], None]] = None) -> Dict:
     """Times every engine on every case; returns rows, the static sag of
     each case and the versions."""
@@ -225,7 +227,9 @@ def format_table(result: Dict) -> str:
         lines.append(f"{r['case']:>10} {r['engine']:>28} {r['nodes']:6d} {r['steps_per_cpu_s']:12.1f} "
                      f"{r['median_ms']:9.2f} {r['vs_solid_realtime']:10.3g} {r['vs_B_realtime']:8.3g} "
                      f"{r['sag_mm']:7.2f} {r['at_time_s']:5.2f}  {r['note']}")
-    lines.append("static sag of the top under gravity (volspring solid, FEM-checked): " +
+    t = result["settle_time_s"]
+    lines.append(f"sag mm: the top's mean sag over t = {t / 2:g}-{t:g} s under gravity (rows ringing about it); "
+                 "static sag (volspring solid, FEM-checked): " +
                  ", ".join(f"{k} {v:.2f} mm" for k, v in result["static_sag_mm"].items()))
     v = result["versions"]
     lines.append("versions: " + ", ".join(f"{k} {val}" for k, val in v.items()))
