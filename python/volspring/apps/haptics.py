@@ -348,14 +348,14 @@ def attach_bridge(app, port: int = DEFAULT_PORT, host: str = "127.0.0.1", **brid
     return app
 
 
-def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DEFAULT_PORT, scheme: str = "solid",
                   watchdog_s: float = DEFAULT_WATCHDOG_S, force_limit: float = 8.0,
                   force_rate_limit: float = 1000.0, viewer_port: Optional[int] = None,
                   open_browser: bool = True, report_s: float = 5.0) -> int:
     """``volspring haptics``: the bridge on ``model`` until Ctrl+C; with
     ``viewer_port`` the browser demo too, on the same loop."""
     if viewer_port is not None:
-        return _serve_with_viewer(model, host, port, watchdog_s, force_limit, force_rate_limit,
+        return _serve_with_viewer(model, host, port, scheme, watchdog_s, force_limit, force_rate_limit,
                                   viewer_port, open_browser)
     import volspring as vs
     from .server.host import DEFAULTS, builtin_model
@@ -364,11 +364,11 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
     p = DEFAULTS
     material = vs.Material(E=p["E"], nu=p["nu"], mass=p["mass"], skin=0.0)
     print(f"volspring haptics: building {label} ({len(mesh.vertices)} surface nodes) ...", flush=True)
-    m = vs.Model(mesh, material, scheme=p["scheme"], fixed=fixed, gravity=(0.0, 0.0, -9.81))
+    m = vs.Model(mesh, material, scheme=scheme, fixed=fixed, gravity=(0.0, 0.0, -9.81))
     with vs.Realtime(m, rate_hz=p["rate_hz"], radius=p["radius"], tip_radius=p["tip_radius"],
                      force_limit=force_limit, force_rate_limit=force_rate_limit) as rt:
         with Bridge(rt, host=host, port=port, watchdog_s=watchdog_s) as bridge:
-            print(f"volspring haptics on udp://{host}:{bridge.port} (model {label}, loop "
+            print(f"volspring haptics on udp://{host}:{bridge.port} (model {label}, scheme {scheme}, loop "
                   f"{rt.rate_hz:.0f} Hz, watchdog {watchdog_s * 1e3:g} ms, |F| <= {force_limit:g} N, "
                   f"|dF/dt| <= {force_rate_limit:g} N/s); Ctrl+C to stop", flush=True)
             try:
@@ -384,7 +384,7 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
     return 0
 
 
-def _serve_with_viewer(model, host, port, watchdog_s, force_limit, force_rate_limit, viewer_port,
+def _serve_with_viewer(model, host, port, scheme, watchdog_s, force_limit, force_rate_limit, viewer_port,
                        open_browser) -> int:
     import webbrowser
 
@@ -395,7 +395,7 @@ def _serve_with_viewer(model, host, port, watchdog_s, force_limit, force_rate_li
     if viewer_dir() is None:
         raise SystemExit("the viewer's three.js is missing: in a source checkout run `make setup`; "
                          "an installed wheel bundles it")
-    app = attach_bridge(create_app(model, host=host), port=port, host=host, watchdog_s=watchdog_s,
+    app = attach_bridge(create_app(model, host=host, scheme=scheme), port=port, host=host, watchdog_s=watchdog_s,
                         force_limit=force_limit, force_rate_limit=force_rate_limit)
     url = f"http://{host}:{viewer_port}/"
     print(f"volspring haptics on udp://{host}:{port} and the viewer on {url} (model {model}; the "
