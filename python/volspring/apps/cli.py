@@ -301,9 +301,40 @@ def _press_shape(args):
     return mesh, (lambda v, z0=z0: v[:, 2] < z0 + 1e-9)
 
 
+def _numbers(text, count, what, example):
+    try:
+        v = [float(c) for c in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != count or not all(math.isfinite(x) for x in v):
+        raise ValueError(f"{what} {text!r}: give {count} numbers separated by commas, e.g. {example}")
+    return v
+
+
+def _lumps_and_skin(args):
+    """--lump X,Y,Z,R,E (repeatable) and --skin T,E as engine objects."""
+    from ..tissue import Inclusion, Skin
+    lumps = []
+    for text in args.lump:
+        x, y, z, r, e = _numbers(text, 5, "--lump", "0,0,0.04,0.008,30000")
+        try:
+            lumps.append(Inclusion((x, y, z), r, e))
+        except ValueError as err:
+            raise ValueError(f"--lump {text}: {err}") from None
+    skin = None
+    if args.skin is not None:
+        t, e = _numbers(args.skin, 2, "--skin", "0.0015,56000")
+        try:
+            skin = Skin(t, e)
+        except ValueError as err:
+            raise ValueError(f"--skin {args.skin}: {err}") from None
+    return lumps, skin
+
+
 def cmd_press(args):
     from ..core import Material, Model
     from ..geometry.press import press_mesh
+    lumps, skin = _lumps_and_skin(args)
     mesh, fixed_at = _press_shape(args)
     if not (np.isfinite(args.depth) and args.depth > 0):
         raise ValueError(f"--depth {args.depth}: the press depth must be a positive length in metres")
@@ -325,11 +356,13 @@ def cmd_press(args):
         raise ValueError("the fixed region holds " + ("every" if fixed.any() else "no") +
                          " node: set --fix-below to a height inside the shape")
     t0 = time.perf_counter()
-    model = Model(fine, material, fixed=fixed)
+    model = Model(fine, material, fixed=fixed, inclusions=lumps, skin=skin)
     r = model.press(at=at, depth=args.depth, tip_radius=args.tip_radius)
     out = {"force_N": r["force_N"], "depth_m": r["depth_m"], "contact_radius_m": r["contact_radius_m"],
            "at": [float(c) for c in r["at"]], "tip_radius_m": args.tip_radius, "E": args.E, "nu": args.nu,
            "surface_nodes": model.n_nodes, "nodes": model.n_points, "contact_nodes": int(len(r["contact_nodes"])),
+           "lumps": [inc.to_dict() for inc in lumps], "skin": None if skin is None else
+           {"thickness_m": skin.thickness, "E": skin.E, "nu": skin.nu},
            "seconds": round(time.perf_counter() - t0, 3)}
     if args.json:
         print(json.dumps(out))
@@ -431,6 +464,11 @@ def main(argv=None) -> int:
     q.add_argument("--depth", type=float, default=0.005, help="press depth, m")
     q.add_argument("--tip-radius", type=float, default=0.008, help="sphere radius, m")
     q.add_argument("--no-refine", action="store_true", help="do not refine the surface under the tool")
+    q.add_argument("--lump", action="append", default=[], metavar="X,Y,Z,R,E",
+                   help="a stiff spherical lump: centre m, radius m, Young's modulus Pa; repeatable "
+                        "(docs/model.md §15)")
+    q.add_argument("--skin", default=None, metavar="T,E",
+                   help="a skin shell over the surface: thickness m, Young's modulus Pa (breast: 0.0015,56000)")
     q.add_argument("--json", action="store_true", help="print one JSON line")
     q.set_defaults(func=cmd_press)
     q = sub.add_parser("demo", help="palpate a model in the browser")
