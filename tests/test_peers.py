@@ -73,19 +73,26 @@ def test_peers_run_on_volspring_solid_mesh(scene):
     assert np.array_equal(scene.points[: len(scene.vertices)], scene.vertices)
 
 
-class _Exploding(engines.Engine):
-    label, nodes = "exploding", 1
+class _Fixed(engines.Engine):
+    """An engine whose every node sits at ``u`` (m) after any step."""
+    label, nodes = "fixed", 1
 
-    def __init__(self, n):
-        self.n = n
+    def __init__(self, n, u):
+        self.u = np.full((n, 3), u)
 
     def step(self, steps):
         self.time += steps * engines.DT
 
     def surface_displacement(self):
-        return np.full((self.n, 3), np.nan)
+        return self.u
 
 
 def test_a_state_that_is_not_finite_is_marked_not_stable(scene):
-    row = peers._measure(_Exploding(len(scene.vertices)), scene, repeats=1, settle_time=0.002)
-    assert not row.stable and "not stable" in row.note and np.isnan(row.sag_mm)
+    row = peers._measure(_Fixed(len(scene.vertices), np.nan), scene, repeats=1, settle_time=0.05)
+    assert not row.stable and row.failure == "diverged" and "not stable" in row.note and np.isnan(row.sag_mm)
+
+
+def test_a_bounded_body_that_falls_through_itself_is_marked_collapsed_not_diverged(scene):
+    row = peers._measure(_Fixed(len(scene.vertices), -0.6 * scene.size), scene, repeats=1, settle_time=0.05)
+    assert row.stable and row.failure == "collapsed" and "does not hold its shape" in row.note
+    assert row.sag_mm == pytest.approx(0.6 * scene.size * 1e3)

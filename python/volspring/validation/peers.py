@@ -71,8 +71,12 @@ class Row:
     wall_per_step: List[float] = field(default_factory=list)  # s
     sag_mm: float = float("nan")
     at_time_s: float = 0.0
-    stable: bool = True
+    failure: str = ""  # "diverged" or "collapsed" (see _failure)
     note: str = ""
+
+    @property
+    def stable(self) -> bool:
+        return self.failure != "diverged"
 
     @property
     def steps_per_cpu_s(self) -> float:
@@ -86,28 +90,37 @@ class Row:
         return statistics.median(self.cpu_per_step) / statistics.median(self.wall_per_step)
 
 
-def _unstable(engine: Engine, u: np.ndarray, size: float) -> str:
+def _failure(engine: Engine, u: np.ndarray, size: float):
+    """("diverged" | "collapsed" | "", why): a state that is not finite (or
+    that MuJoCo reset) diverged; one that stays finite and within twice the
+    body's size but moved a node more than half of it collapsed (bounded:
+    a diverging step grows past any such bound within steps)."""
     if getattr(engine, "diverged", False):
-        return "not stable at dt = 1 ms: MuJoCo found a bad acceleration and reset the state"
+        return "diverged", "not stable at dt = 1 ms: MuJoCo found a bad acceleration and reset the state"
     if not np.isfinite(u).all():
-        return "not stable at dt = 1 ms: the state is not finite"
-    if np.abs(u).max() > 0.5 * size:
-        return f"not stable at dt = 1 ms: a node moved {np.abs(u).max() * 1e3:.0f} mm"
-    return ""
+        return "diverged", "not stable at dt = 1 ms: the state is not finite"
+    moved = float(np.abs(u).max())
+    if moved > 2.0 * size:
+        return "diverged", f"not stable at dt = 1 ms: a node moved {moved * 1e3:.0f} mm"
+    if moved > 0.5 * size:
+        return "collapsed", (f"does not hold its shape: a node moved {moved * 1e3:.0f} mm, more than half the "
+                             "body's size, and stayed bounded")
+    return "", ""
 
 
-def _measure(engine: Engine, scene: Scene, repeats: int, settle_time: float, budget_s: float = 60.0) -> Row:
+def _measure(engine: Engine, scene: Scene, repeats: int, settle_time: float, budget_s: float = 120.0) -> Row:
     """Settles the body under gravity to ``settle_time`` (s) and reads the
     sag of its top, then times steps from there. A step too slow to reach
     ``settle_time`` within ``budget_s`` of CPU is timed from rest, its sag
     not read."""
     row = Row(scene.name, engine.label, int(engine.nodes))
     try:
+        engine.step(1)  # volspring's first step factors its matrix, Bullet's sets up
         t0 = time.process_time()
-        engine.step(1)  # volspring's first step factors its matrix
-        first = time.process_time() - t0
-        settle = int(round(settle_time / DT)) - 1
-        if first * settle < budget_s:
+        engine.step(1)
+        per_step = time.process_time() - t0
+        settle = int(round(settle_time / DT)) - 2
+        if per_step * settle < budget_s:
             # The bodies still ring at settle_time (lightly damped, a period
             # of about 0.15 s on the cube): the sag is the mean over the last
             # half, two periods, read every 10 ms.
@@ -118,22 +131,22 @@ def _measure(engine: Engine, scene: Scene, repeats: int, settle_time: float, bud
             for k in range(reads):
                 engine.step(window * (k + 1) // reads - window * k // reads)
                 u = engine.surface_displacement()
-                row.note = _unstable(engine, u, scene.size)
-                if row.note:
+                row.failure, row.note = _failure(engine, u, scene.size)
+                if row.failure == "diverged":
                     break
                 sags.append(float(-u[scene.top, 2].mean() * 1e3))
-            row.stable = not row.note
             row.at_time_s = float(engine.time)
-            if row.stable:
+            if row.failure != "diverged":
                 row.sag_mm = float(np.mean(sags))
         else:
-            row.note = f"sag not read: {first:.1f} s for the first step"
+            row.note = f"sag not read: {per_step:.1f} s a step"
         row.cpu_per_step, row.wall_per_step = time_steps(engine.step, repeats=repeats)
-        if row.stable:
-            row.note = _unstable(engine, engine.surface_displacement(), scene.size) or row.note
-            row.stable = not row.note.startswith("not stable")
+        if not row.failure:
+            failure, note = _failure(engine, engine.surface_displacement(), scene.size)
+            if failure:
+                row.failure, row.note = failure, note
     except RuntimeError as e:  # volspring refuses an exploded state with a RuntimeError
-        row.stable, row.note = False, f"failed: {e}"
+        row.failure, row.note = "diverged", f"failed: {e}"
     return row
 
 
@@ -210,13 +223,15 @@ def _row_dict(r: Row, rows: List[Row]) -> Dict:
             "median_ms": 1e3 / s if s == s else float("nan"),
             "vs_solid_realtime": s / _baseline(rows, r.case, "volspring solid real-time"),
             "vs_B_realtime": s / _baseline(rows, r.case, "volspring B real-time"),
-            "sag_mm": r.sag_mm, "at_time_s": r.at_time_s, "stable": r.stable, "note": r.note}
+            "sag_mm": r.sag_mm, "at_time_s": r.at_time_s, "stable": r.stable, "failure": r.failure or None,
+            "note": r.note}
 
 
 CAVEAT = ("A cost comparison at equal dt (1 ms), material (E = 3 kPa, nu = 0.45, 0.5 kg) and mesh, on one "
           "thread, in CPU time; not one of equal fidelity: the engines solve different models with different "
           "integrators (the sag column, the top's mean sag under gravity over the same window of simulated time, shows how "
-          "differently they deflect), and a row marked not stable has no meaningful speed. Ratios: this row's "
+          "differently they deflect), a row marked not stable has no meaningful speed, and one that does not hold its shape is timed on a "
+          "collapsed body. Ratios: this row's "
           "steps per CPU-second over volspring's real-time step (solid, Scheme B) of the same case.")
 
 
