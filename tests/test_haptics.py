@@ -132,14 +132,17 @@ def test_bridge_answers_malformed_datagrams_and_keeps_serving(cube):
             raw.send(data)
             e = P.unpack_reply(raw.recv(256))
             assert isinstance(e, P.ErrorReply) and e.code == code, e
+        raw.send(good + bytes(5000))  # oversized: refused with its true length
+        e = P.unpack_reply(raw.recv(256))
+        assert e.code == P.ERROR_LENGTH and "this one is 5056" in e.message and e.sequence == 9
         raw.send(b"\xff" * 56)  # not this protocol: no answer
-        raw.send(bytes(5000))  # longer than any message: refused, no answer (no magic)
+        raw.send(bytes(5000))  # no magic either: no answer
         raw.send(good)
         r = P.unpack_reply(raw.recv(256))  # the next answer is the good datagram's
         assert isinstance(r, P.ForceReply) and r.sequence == 9
         raw.close()
         s = bridge.stats()
-        assert s["refused"] == 4 and s["ignored"] == 2 and s["replies"] == 1
+        assert s["refused"] == 5 and s["ignored"] == 2 and s["replies"] == 1
         assert rt.stats()["status"] == "running"
 
 

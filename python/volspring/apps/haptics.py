@@ -41,8 +41,9 @@ DEFAULT_PORT = 7777
 #: three frames at 60 Hz; long enough for a scheduler hiccup on a loaded
 #: machine, short enough that a tool left behind lifts before a person notices.
 DEFAULT_WATCHDOG_S = 0.05
-#: Largest datagram read; anything longer is refused by its length.
-_RECV_BYTES = 512
+#: The largest UDP payload: a datagram is read whole, so an oversized one
+#: is refused with its true length.
+_RECV_BYTES = 65535
 #: How often the server thread looks at its stop flag while idle, s.
 _POLL_S = 0.05
 #: Devices remembered as "tripped" until their next datagram (bounded: a
@@ -199,13 +200,15 @@ class Bridge:
     # ---------------------------------------------------------------- the loop
     def _serve(self) -> None:
         sock = self.sock
+        buffer = bytearray(_RECV_BYTES)
+        view = memoryview(buffer)
         while not self._stop.is_set():
             wait = _POLL_S
             if self.owner is not None:
                 wait = min(wait, max(0.0, self._last_seen + self.watchdog_s - time.monotonic()))
             try:
                 sock.settimeout(wait if wait > 0 else 1e-4)
-                data, addr = sock.recvfrom(_RECV_BYTES)
+                size, addr = sock.recvfrom_into(buffer)
             except socket.timeout:
                 pass
             except OSError:
@@ -216,7 +219,7 @@ class Bridge:
             else:
                 t0 = time.perf_counter()
                 try:
-                    self._handle(data, addr)
+                    self._handle(bytes(view[:size]), addr)
                 except Exception:  # never let one datagram end the bridge
                     self.counts["internal_errors"] += 1
                 self._work_us.append(1e6 * (time.perf_counter() - t0))

@@ -53,7 +53,13 @@ class Client:
     def send(self, position: Sequence[float], buttons: int = 0, flags: int = 0) -> int:
         """Send one DEVICE datagram without waiting; returns its sequence number."""
         self.sequence += 1
-        self.sock.send(P.pack_device(self.sequence, time.monotonic_ns(), position, buttons, flags))
+        data = P.pack_device(self.sequence, time.monotonic_ns(), position, buttons, flags)
+        try:
+            self.sock.send(data)
+        except ConnectionRefusedError:
+            # an earlier datagram's "port unreachable", reported on this call: nobody
+            # listened then; send again (the receive times out if nobody listens now)
+            self.sock.send(data)
         return self.sequence
 
     def receive(self, sequence: int, timeout: Optional[float] = None) -> P.ForceReply:
