@@ -188,6 +188,12 @@ class MujocoFlex(Engine):
         import mujoco
         self.mj = mujoco
         self.label = f"MuJoCo flex {integrator}"
+        # MuJoCo's own warning handler prints and appends to MUJOCO_LOG.TXT in
+        # the working folder; the warnings are counted in data.warning (read
+        # below) and kept here until close() puts the old handler back.
+        self.warnings = []
+        self._old_handler = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(self.warnings.append)
         self.model = mujoco.MjModel.from_xml_string(_flexcomp_xml(scene, MATERIAL["mass"], integrator))
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
@@ -207,6 +213,9 @@ class MujocoFlex(Engine):
         # counts the event: the count, not the state, tells divergence.
         self.diverged = any(self.data.warning[int(w)].number > 0 for w in self._bad)
         self.time += steps * DT
+
+    def close(self):
+        self.mj.set_mju_user_warning(self._old_handler)
 
     def surface_displacement(self):
         # mj_step leaves the vertex positions of the step's start; forward

@@ -190,7 +190,7 @@ def run(cases=(("cube", 10), ("cube", 20), ("breast", None)), repeats: int = 5, 
             # step on the solid, so fewer repeats there.
             slow = isinstance(engine, Volspring) and "default" in engine.label and "solid" in engine.label
             rows.append(_measure(engine, scene, 3 if slow else repeats, settle_time))
-            if isinstance(engine, Bullet):
+            if isinstance(engine, (Bullet, MujocoFlex)):
                 engine.close()
     return {"dt_s": DT, "material": dict(MATERIAL), "gravity": list(GRAVITY), "settle_time_s": settle_time,
             "static_sag_mm": static, "versions": versions(), "caveat": CAVEAT,
