@@ -3,17 +3,23 @@ a recorded device at 1 kHz presses a model through `volspring haptics`'s
 bridge in this process and times each DEVICE datagram's send to its FORCE
 reply's arrival.
 
-    .venv/bin/python scripts/haptics_latency.py [--seconds 5] [--models cube,breast] [--scheme B] [--viewer]
+    .venv/bin/python scripts/haptics_latency.py [--seconds 5] [--models cube,breast] [--scheme B] [--viewer] [--client c]
 
 --viewer also runs the browser demo's app on the same loop (no page
-connected), as `volspring haptics --viewer` does. Prints one JSON line per model.
+connected), as `volspring haptics --viewer` does. --client c sends from
+examples/haptics/exchange.c instead (compiled here with cc; it holds the
+tool 3 mm deep rather than pressing and lifting). Prints one JSON line per model.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import shutil
+import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -44,7 +50,25 @@ def _path(positions, seconds, rate_hz=1000.0, tip=0.008, depth=0.003):
     return np.column_stack([t, np.full(n, top[0]), np.full(n, top[1]), z])
 
 
-def measure(name, seconds, viewer=False, scheme="solid"):
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _c_latency(port, position, seconds):
+    """Round trips (s) of examples/haptics/exchange.c holding ``position`` at 1 kHz."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise SystemExit("--client c needs a C compiler (cc or gcc)")
+    with tempfile.TemporaryDirectory() as d:
+        exe = Path(d) / "exchange"
+        subprocess.run([cc, "-std=c99", "-O2", f"-I{ROOT / 'include'}", str(ROOT / "examples/haptics/exchange.c"),
+                        "-o", str(exe), "-lm"], check=True)
+        out = subprocess.run([str(exe), "--port", str(port), "--count", str(int(seconds * 1000)), "--rate", "1000",
+                              *(repr(float(c)) for c in position)], capture_output=True, text=True, check=True)
+    rows = [line.split() for line in out.stdout.splitlines()]
+    return np.array([int(r[9]) for r in rows]) * 1e-9, np.array([[float(x) for x in r[3:6]] for r in rows])
+
+
+def measure(name, seconds, viewer=False, scheme="solid", client="python"):
     mesh, fixed = _model(name)
     material = vs.Material(E=3000.0, nu=0.45, mass=0.5 if name == "breast" else 0.1)
     gravity = (0.0, 0.0, -9.81) if name == "breast" else (0.0, 0.0, 0.0)
@@ -63,14 +87,20 @@ def measure(name, seconds, viewer=False, scheme="solid"):
     build_s = time.perf_counter() - t0
     try:
         time.sleep(2.0)
-        with vs.haptics.Client(port=bridge.port, timeout=0.5) as dev:
-            rec = vs.haptics.RecordedDevice(_path(rt.positions(), seconds)).run(dev)
-        lat = rec.latency_s * 1e6
-        f = np.linalg.norm(rec.force, axis=1)
+        path = _path(rt.positions(), seconds)
+        if client == "c":
+            lat_s, forces = _c_latency(bridge.port, path[len(path) // 2, 1:], seconds)
+            lat, f = lat_s * 1e6, np.linalg.norm(forces, axis=1)
+            sent, lost, late = int(seconds * 1000), int(seconds * 1000) - len(lat_s), None
+        else:
+            with vs.haptics.Client(port=bridge.port, timeout=0.5) as dev:
+                rec = vs.haptics.RecordedDevice(path).run(dev)
+            lat, f = rec.latency_s * 1e6, np.linalg.norm(rec.force, axis=1)
+            sent, lost, late = len(rec.sent), int(rec.lost), int(rec.late)
         st = rt.stats()
         bs = bridge.stats()
-        return dict(model=name, scheme=scheme, viewer=viewer, surface_nodes=int(len(mesh.vertices)), seconds=seconds,
-                    datagrams=int(len(rec.sent)), lost=int(rec.lost), late_sends=int(rec.late),
+        return dict(model=name, scheme=scheme, viewer=viewer, client=client, surface_nodes=int(len(mesh.vertices)),
+                    seconds=seconds, datagrams=sent, lost=lost, late_sends=late,
                     latency_median_us=round(float(np.median(lat)), 1),
                     latency_p99_us=round(float(np.percentile(lat, 99)), 1),
                     latency_max_us=round(float(lat.max()), 1),
@@ -91,9 +121,10 @@ def main():
     p.add_argument("--models", default="cube,breast")
     p.add_argument("--viewer", action="store_true")
     p.add_argument("--scheme", default="solid", choices=["solid", "A", "B"])
+    p.add_argument("--client", default="python", choices=["python", "c"])
     a = p.parse_args()
     for name in a.models.split(","):
-        print(json.dumps(measure(name, a.seconds, a.viewer, a.scheme)), flush=True)
+        print(json.dumps(measure(name, a.seconds, a.viewer, a.scheme, a.client)), flush=True)
 
 
 if __name__ == "__main__":

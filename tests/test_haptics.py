@@ -374,6 +374,31 @@ def test_command_line_bridge_serves_until_interrupted():
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
+    # with the viewer: the same loop serves the page and the device
+    from volspring.apps.server import free_port
+    import urllib.request
+    web = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "volspring.apps.cli", "haptics", "--model", "cube", "--port",
+                             str(port), "--viewer", "--viewer-port", str(web), "--no-browser"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    try:
+        line = proc.stdout.readline()
+        assert f"udp://127.0.0.1:{port}" in line and f"http://127.0.0.1:{web}/" in line, line
+        with vs.haptics.Client(port=port, timeout=1.0) as dev:
+            t0 = time.monotonic()
+            while True:  # the app builds its model after it starts listening
+                try:
+                    r = dev.exchange_full((0.0, 0.0, 0.5))
+                    break
+                except vs.haptics.HapticsTimeout:
+                    assert time.monotonic() - t0 < 120, "the bridge did not answer"
+            assert r.force == (0.0, 0.0, 0.0) and not r.status & (P.STATUS_NO_LOOP | P.STATUS_FAULT)
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/health", timeout=10) as resp:
+            assert resp.status == 200
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
     bad = subprocess.run([sys.executable, "-m", "volspring.apps.cli", "haptics", "--watchdog-ms", "0"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--watchdog-ms" in bad.stderr
