@@ -22,6 +22,10 @@ from volspring.haptics import protocol as P
 ROOT = Path(__file__).resolve().parents[1]
 TIP = 0.008  # the default fingertip radius, m
 TOP = 0.05  # the cube's top face, m
+#: The watchdog of the tests that are not about it, s: on two loaded cores a
+#: Python device can stall for tens of milliseconds (34 ms seen), which past
+#: the default 50 ms would rightly release the tool in the middle of a test.
+CALM = 0.5
 
 
 # ------------------------------------------------------------------ the format
@@ -100,7 +104,8 @@ def _hold(client, position, seconds, period=0.002):
 
 
 def test_pressing_the_surface_pushes_the_device_out(cube):
-    with vs.Realtime(cube) as rt, Bridge(rt, port=0) as bridge, vs.haptics.Client(port=bridge.port) as dev:
+    with vs.Realtime(cube) as rt, Bridge(rt, port=0, watchdog_s=CALM) as bridge, \
+            vs.haptics.Client(port=bridge.port) as dev:
         # far away: no contact, no force
         r = _hold(dev, (0.0, 0.0, TOP + TIP + 0.01), 0.1)[-1]
         assert r.force == (0.0, 0.0, 0.0) and not r.status & P.STATUS_CONTACT
@@ -147,7 +152,7 @@ def test_bridge_answers_malformed_datagrams_and_keeps_serving(cube):
 
 
 def test_watchdog_releases_the_tool_and_zeroes_the_force(cube):
-    watchdog = 0.05
+    watchdog = 0.2  # the mechanism at any setting; 4x the default so a stalled test device is no trip
     with vs.Realtime(cube) as rt, Bridge(rt, port=0, watchdog_s=watchdog) as bridge, \
             vs.haptics.Client(port=bridge.port) as dev, vs.haptics.Client(port=bridge.port) as other:
         pressed = (0.0, 0.0, TOP + TIP - 0.003)
@@ -157,7 +162,7 @@ def test_watchdog_releases_the_tool_and_zeroes_the_force(cube):
         # a second device waits: zero force, marked busy, its position ignored
         b = other.exchange_full((0.0, 0.0, TOP + TIP - 0.006))
         assert b.status & P.STATUS_BUSY and b.force == (0.0, 0.0, 0.0)
-        time.sleep(0.3)  # the device falls silent
+        time.sleep(4 * watchdog)  # the device falls silent
         s = bridge.stats()
         assert s["watchdog_trips"] == 1 and s["owner"] is None
         assert s["last_trip_silence_ms"] >= 1e3 * watchdog  # never early
@@ -181,7 +186,8 @@ def _check_bounds(replies, limit, rate):
 def test_force_and_force_rate_limits_hold_between_replies(cube, bridge_limit):
     loop_limit, loop_rate = 0.3, 40.0
     with vs.Realtime(cube, force_limit=loop_limit, force_rate_limit=loop_rate) as rt, \
-            Bridge(rt, port=0, force_limit=bridge_limit) as bridge, vs.haptics.Client(port=bridge.port) as dev:
+            Bridge(rt, port=0, force_limit=bridge_limit, watchdog_s=CALM) as bridge, \
+            vs.haptics.Client(port=bridge.port) as dev:
         limit = bridge_limit or loop_limit
         assert bridge.force_limit == limit and bridge.force_rate_limit == loop_rate
         replies = _hold(dev, (0.0, 0.0, TOP + TIP + 0.01), 0.05)
@@ -201,7 +207,8 @@ def test_held_device_gains_no_energy(cube):
     not grow, and the force settles."""
     path = np.column_stack([np.arange(2000) / 1000.0, np.zeros(2000), np.zeros(2000),
                             TOP + TIP + 0.002 - np.minimum(np.arange(2000) / 500.0, 1.0) * 0.005])
-    with vs.Realtime(cube) as rt, Bridge(rt, port=0) as bridge, vs.haptics.Client(port=bridge.port) as dev:
+    with vs.Realtime(cube) as rt, Bridge(rt, port=0, watchdog_s=CALM) as bridge, \
+            vs.haptics.Client(port=bridge.port) as dev:
         rec = vs.haptics.RecordedDevice(path).run(dev)
     held = np.linalg.norm(rec.force[500:], axis=1)  # from arrival at 3 mm on
     held = held[np.isfinite(held)]
@@ -219,7 +226,8 @@ def test_press_cycle_through_the_bridge_is_passive(cube):
     unknown (Σ ½|ΔF·Δx|, Recording.hold_ambiguity_J). The tissue is damped:
     over a closed cycle it takes energy from the hand."""
     path = vs.haptics.press_cycle((0.0, 0.0, TOP), depth=0.004, tip_radius=TIP, period=2.0, cycles=2)
-    with vs.Realtime(cube) as rt, Bridge(rt, port=0) as bridge, vs.haptics.Client(port=bridge.port) as dev:
+    with vs.Realtime(cube) as rt, Bridge(rt, port=0, watchdog_s=CALM) as bridge, \
+            vs.haptics.Client(port=bridge.port) as dev:
         time.sleep(0.2)
         rec = vs.haptics.RecordedDevice(path).run(dev)
     assert rec.lost == 0
@@ -289,7 +297,7 @@ def test_c_header_round_trips_with_the_bridge(tmp_path, cube):
                              capture_output=True, text=True, timeout=20)
         assert out.returncode == 1 and "finite" in out.stderr
     # the servo example's stub hand presses the cube 4 mm and lets go, without blocking a tick
-    with vs.Realtime(cube) as rt, Bridge(rt, port=0, force_limit=0.5) as bridge:
+    with vs.Realtime(cube) as rt, Bridge(rt, port=0, force_limit=0.5, watchdog_s=CALM) as bridge:
         out = subprocess.run([str(exe["servo_example"]), "--port", str(bridge.port), "--seconds", "2.2",
                               "--origin", f"0,0,{TOP + TIP + 0.002}"], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
@@ -310,7 +318,7 @@ def test_demo_host_and_device_share_one_tool():
     z = mesh.vertices[:, 2]
     sim = SimulationHost(vs, mesh, z < z.min() + 1e-9, "cube", gravity=False)
     try:
-        with Bridge(HostTarget(sim), port=0, watchdog_s=0.05) as bridge, \
+        with Bridge(HostTarget(sim), port=0, watchdog_s=0.2) as bridge, \
                 vs.haptics.Client(port=bridge.port) as dev:
             pressed = (0.0, 0.0, TOP + TIP - 0.003)
             r = _hold(dev, pressed, 0.4)[-1]
@@ -323,7 +331,7 @@ def test_demo_host_and_device_share_one_tool():
             assert sim.device_live and sim.rt.contact_point() is not None
             r = _hold(dev, pressed, 0.1)[-1]
             assert r.status & P.STATUS_CONTACT
-            time.sleep(0.3)  # silent: released, and the page may probe again
+            time.sleep(0.8)  # silent past the watchdog: released, and the page may probe again
             assert not sim.device_live and sim.rt.contact_point() is None
             sim.probe(pressed)
             time.sleep(0.3)
@@ -339,7 +347,8 @@ def test_demo_app_serves_a_device_on_its_loop():
 
     mesh, _ = _cube()
     z = mesh.vertices[:, 2]
-    app = attach_bridge(create_app(mesh, fixed=z < z.min() + 1e-9, gravity=False, web_dir=ROOT / "web"), port=0)
+    app = attach_bridge(create_app(mesh, fixed=z < z.min() + 1e-9, gravity=False, web_dir=ROOT / "web"), port=0,
+                        watchdog_s=CALM)
     with ServerThread(app) as srv:
         bridge = app.state.haptics
         with vs.haptics.Client(port=bridge.port) as dev:
