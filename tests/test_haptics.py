@@ -279,6 +279,11 @@ def test_c_header_round_trips_with_the_bridge(tmp_path, cube):
         subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", f"-I{ROOT / 'include'}",
                         str(ROOT / "examples" / "haptics" / f"{name}.c"), "-o", str(exe[name]), "-lm"],
                        check=True, capture_output=True, text=True)
+    cxx = shutil.which("c++") or shutil.which("g++")
+    if cxx:  # device SDKs such as CHAI3D are C++: the header must compile there too
+        subprocess.run([cxx, "-std=c++11", "-Wall", "-Wextra", "-pedantic", "-Werror", "-x", "c++", "-fsyntax-only",
+                        f"-I{ROOT / 'include'}", str(ROOT / "examples" / "haptics" / "exchange.c")],
+                       check=True, capture_output=True, text=True)
     # packing and unpacking, bit for bit both ways
     target = _Fixed()
     with Bridge(target, port=0) as bridge:

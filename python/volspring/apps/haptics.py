@@ -357,6 +357,11 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
                   open_browser: bool = True, report_s: float = 5.0) -> int:
     """``volspring haptics``: the bridge on ``model`` until Ctrl+C; with
     ``viewer_port`` the browser demo too, on the same loop."""
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        import sys
+        # UDP has no origin to check: whoever reaches the port drives the tool
+        print(f"volspring haptics: warning: listening on {host}, not this machine only: anyone who can send "
+              "it a datagram drives the tool (there is no authentication); use a private link", file=sys.stderr)
     if viewer_port is not None:
         return _serve_with_viewer(model, host, port, scheme, watchdog_s, force_limit, force_rate_limit,
                                   viewer_port, open_browser)
