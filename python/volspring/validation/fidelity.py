@@ -65,9 +65,14 @@ class P2Solid:
     the gmsh filling of a closed surface (kept: the first n points are the
     surface vertices). ``fixed`` is a bool mask (n,) or (n,3) over the
     surface vertices. Loads are assembled consistently (exact for constant
-    tractions on flat facets and constant body forces)."""
+    tractions on flat facets and constant body forces).
 
-    def __init__(self, V, F, E, nu, fixed, tet_size=None):
+    ``E`` and ``nu`` may be one value or one per tetrahedron, and ``mesh``
+    a ready (points, tets) filling whose first n points are V (both for
+    heterogeneous tissue: validation/fem_lumps.py meshes a lump conforming
+    and gives its elements their own material)."""
+
+    def __init__(self, V, F, E, nu, fixed, tet_size=None, mesh=None):
         import scipy.sparse as sp
         import scipy.sparse.linalg as sla
 
@@ -75,7 +80,12 @@ class P2Solid:
         self.V = np.asarray(V, float)
         self.F = np.asarray(F, np.int64)
         n = len(self.V)
-        P, T = tet_mesh_from_surface(self.V, self.F, target_size=tet_size)
+        if mesh is None:
+            P, T = tet_mesh_from_surface(self.V, self.F, target_size=tet_size)
+        else:
+            P, T = np.asarray(mesh[0], float), np.asarray(mesh[1], np.int64)
+            if len(P) < n or not np.array_equal(P[:n], self.V):
+                raise ValueError("mesh: the first len(V) points must be the surface vertices V")
         self.P, self.T = P, T
         N = len(P)
         e = np.sort(T[:, _LOC_EDGES].reshape(-1, 2), axis=1)
@@ -93,8 +103,10 @@ class P2Solid:
         gl[:, 1:] = Jinv
         gl[:, 0] = -Jinv.sum(axis=1)
         self.vol = vol
-        lam = E * nu / ((1 + nu) * (1 - 2 * nu))
-        mu = E / (2 * (1 + nu))
+        E = np.broadcast_to(np.asarray(E, float), (len(T),))
+        nu = np.broadcast_to(np.asarray(nu, float), (len(T),))
+        lam = (E * nu / ((1 + nu) * (1 - 2 * nu)))[:, None, None, None, None]
+        mu = (E / (2 * (1 + nu)))[:, None, None, None, None]
         Ke = np.zeros((len(T), 10, 3, 10, 3))
         for q in range(4):
             L = _QP[q]
