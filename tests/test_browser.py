@@ -136,7 +136,7 @@ def test_page_loads_without_console_errors(page):
 def test_canvas_is_not_blank(page):
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT))  # the viewer at rest; the press test replaces it
-    png = page.locator("canvas").screenshot()
+    png = page.locator("#view canvas").screenshot()
     img = Image.open(io.BytesIO(png)).convert("RGB")
     px = list(img.get_flattened_data()) if hasattr(img, 'get_flattened_data') else list(img.getdata())
     bg = px[0]

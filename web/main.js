@@ -25,7 +25,7 @@ const hook = {
   fps: 0, streamFps: 0, n: 0, generation: 0, stats: {}, state: null, errors: [], pressing: false,
   device: null, topologies: 0, building: false, paused: false, framesApplied: 0, colourMode: 'skin',
   colourScaleMm: 0, depth: null, pressTrace: [], markMode: false, caseState: null, savedCase: null,
-  cameraZ: 0, wallZ: 0, toolCentre: null,
+  cameraZ: 0, wallZ: 0, toolCentre: null, toolLag: 0,
   send: (obj) => send(obj),
   sendRaw: (text) => { if (ws && ws.readyState === 1) ws.send(text); },
   // displacement since snapshot(): isolates the probe's effect from gravity sag
@@ -42,6 +42,20 @@ const hook = {
   },
   // the screen point of a world point, and whether the tissue there faces the camera unhidden
   screenOf: (p) => screenOf(new THREE.Vector3(...p)),
+  // the same for a rest point on the skin, carried by its nearest vertex's displacement
+  screenOfRest: (p) => {
+    const v = trainer.nearestVertex(p), q = latestPositions || rest;
+    return screenOf(new THREE.Vector3(p[0] + q[3 * v] - rest[3 * v], p[1] + q[3 * v + 1] - rest[3 * v + 1],
+      p[2] + q[3 * v + 2] - rest[3 * v + 2]));
+  },
+  // the nearest distance from the drawn fingertip's centre to a surface node, m (the tool must not sink in)
+  toolClearance: () => {
+    if (!hook.toolCentre || !latestPositions) return null;
+    const [x, y, z] = hook.toolCentre, p = latestPositions;
+    let d = Infinity;
+    for (let i = 0; i < p.length; i += 3) d = Math.min(d, Math.hypot(p[i] - x, p[i + 1] - y, p[i + 2] - z));
+    return d;
+  },
   topView: () => topView(),
   resetView: () => resetView(),
 };
@@ -290,6 +304,7 @@ function setConn(ok) {
     // nothing stays frozen silently: the page says so and takes no input it cannot send
     if (drag) endPress();
     hook.building = false;
+    pending.clear(); // what was asked may never be answered: show what the server says on return
   }
   updateBanner();
   enableControls();
@@ -331,10 +346,16 @@ function onText(m) {
     hook.building = m.active;
     updateBanner();
     enableControls();
+    // what the page showed as the rebuild began (for the tests: a rebuild can end before they look)
+    if (m.active) hook.buildingSeen = { banner: $('banner').hidden ? '' : $('banner').textContent,
+      eDisabled: $('c-all').disabled, oE: $('o-E').textContent };
     if (!m.active && hook.state) applyState(hook.state);
   } else if (m.type === 'case') trainer.onCase(m);
   else if (m.type === 'case_file') trainer.onCaseFile(m);
   else if (m.type === 'error') {
+    // a refused change: the controls go back to what the server runs
+    pending.clear();
+    if (hook.state) applyState(hook.state);
     hook.errors.push(m.message);
     if (hook.errors.length > 50) hook.errors.shift();
     showMsg(m.message, 'error');
@@ -405,13 +426,8 @@ function applyFrame() {
     const len = Math.min(Math.max(mag * FORCE_ARROW_M_PER_N, 0.008), 0.12);
     arrow.setLength(len, Math.min(0.3 * len, 0.012), Math.min(0.2 * len, 0.007));
     arrow.visible = true;
-    // the tool where the engine has it this frame: the contact lies on the
-    // sphere and the frictionless force passes through its centre
-    tool.position.set(...hook.contactPoint).addScaledVector(dir, r);
-  } else {
-    arrow.visible = false;
-    if (hook.device) tool.position.set(...hook.device);
-  }
+  } else arrow.visible = false;
+  if (hook.device) placeTool(r);
   tool.scale.setScalar(r);
   tool.visible = !!hook.device;
   hook.toolCentre = tool.visible ? tool.position.toArray() : null;
@@ -588,6 +604,30 @@ function endPress() {
   send({ type: 'release' });
 }
 
+// The fingertip is the engine's rigid sphere centred on the device point
+// (docs/model.md §14); the contact keeps the surface nodes outside it. A
+// frame can lag the hand (the solid steps at tens of hertz), so the sphere
+// is drawn backed off along the press, by the least that leaves every
+// drawn node outside it: where the tissue of this frame holds it, never
+// sunk in. hook.toolLag is that back-off (m; about 0 once the loop caught up).
+function placeTool(r) {
+  const c = new THREE.Vector3(...hook.device);
+  const u = drag ? drag.inward : new THREE.Vector3(0, 0, -1);
+  const p = latestPositions;
+  let s = 0;
+  for (let i = 0; i < p.length; i += 3) {
+    const wx = p[i] - c.x, wy = p[i + 1] - c.y, wz = p[i + 2] - c.z;
+    const w2 = wx * wx + wy * wy + wz * wz;
+    // inside for s in (-(w.u) - sqrt(D), -(w.u) + sqrt(D)), D = (w.u)^2 - |w|^2 + r^2:
+    // backing off past every interval's upper end leaves every node outside
+    const wu = wx * u.x + wy * u.y + wz * u.z;
+    const disc = wu * wu - w2 + r * r;
+    if (disc > 0) s = Math.max(s, -wu + Math.sqrt(disc));
+  }
+  tool.position.copy(c).addScaledVector(u, -s);
+  hook.toolLag = s;
+}
+
 function tipRadius() { return (hook.state && hook.state.tip_radius) || 0.008; }
 
 // The device is the centre of the fingertip sphere (docs/model.md §14): the
@@ -596,7 +636,6 @@ function sendProbe(tip) {
   const r = tipRadius();
   const p = drag ? tip.clone().addScaledVector(drag.inward, -r) : tip.clone();
   hook.device = [p.x, p.y, p.z];
-  if (!(hook.contact)) { tool.position.copy(p); tool.scale.setScalar(r); tool.visible = true; }
   send({ type: 'probe', position: [p.x, p.y, p.z] });
 }
 
@@ -682,7 +721,7 @@ window.addEventListener('keydown', (e) => {
   else if (k === '.') stepFrame();
   else if (k === 'v' || k === 'V') resetView();
   else if (k === 't' || k === 'T') topView();
-  else if (k === 'R') send({ type: 'reset' });
+  else if (k === 'R') resetDefaults();
   else if (k === 'c' || k === 'C') setColourMode(COLOUR_MODES[(COLOUR_MODES.indexOf(hook.colourMode) + 1) % COLOUR_MODES.length]);
   else if (k === 'n' || k === 'N') { if (!$('t-new').disabled) trainer.newCase(); }
   else if (k === 'm' || k === 'M') trainer.toggleMarkMode();
@@ -735,18 +774,34 @@ for (const [el, show] of [[E, showE], [NU, showNu], [MASS, showMass], [RADIUS, s
   el.addEventListener('input', () => { moving = el; show(); });
   el.addEventListener('change', () => { moving = null; });
 }
-E.addEventListener('change', () => send({ type: 'material', E: Math.round(10 ** parseFloat(E.value)) }));
-NU.addEventListener('change', () => send({ type: 'material', nu: parseFloat(NU.value) }));
-MASS.addEventListener('change', () => send({ type: 'material', mass: parseFloat(MASS.value) }));
-RADIUS.addEventListener('change', () => send({ type: 'radius', r: parseFloat(RADIUS.value) / 1000 }));
-TIP.addEventListener('change', () => send({ type: 'tip_radius', r: parseFloat(TIP.value) / 1000 }));
-for (const id of ['c-schemesolid', 'c-schemeA', 'c-schemeB']) {
-  $(id).addEventListener('change', (e) => send({ type: 'scheme', scheme: e.target.value }));
+// A control the page changed waits for a state that carries its new value
+// (or an error): the state messages in flight, sent before the change took,
+// must not flip it back.
+const pending = new Map(); // state key -> [value, time asked]
+const PENDING_MAX_MS = 120000;
+function ask(msg, key, value) {
+  if (send(msg)) pending.set(key, [value, performance.now()]);
 }
-$('c-weights').addEventListener('change', (e) => send({ type: 'weights', mode: e.target.value }));
-$('c-gravity').addEventListener('change', (e) => send({ type: 'gravity', on: e.target.checked }));
-$('c-model').addEventListener('change', (e) => send({ type: 'model', name: e.target.value }));
-$('c-reset').addEventListener('click', () => send({ type: 'reset' }));
+function settled(key, v) {
+  const p = pending.get(key);
+  if (!p) return true;
+  const same = typeof v === 'number' ? Math.abs(v - p[0]) <= 1e-9 * Math.max(1, Math.abs(v)) : v === p[0];
+  if (same || performance.now() - p[1] > PENDING_MAX_MS) { pending.delete(key); return true; }
+  return false;
+}
+E.addEventListener('change', () => { const v = Math.round(10 ** parseFloat(E.value)); ask({ type: 'material', E: v }, 'E', v); });
+NU.addEventListener('change', () => { const v = parseFloat(NU.value); ask({ type: 'material', nu: v }, 'nu', v); });
+MASS.addEventListener('change', () => { const v = parseFloat(MASS.value); ask({ type: 'material', mass: v }, 'mass', v); });
+RADIUS.addEventListener('change', () => { const v = parseFloat(RADIUS.value) / 1000; ask({ type: 'radius', r: v }, 'radius', v); });
+TIP.addEventListener('change', () => { const v = parseFloat(TIP.value) / 1000; ask({ type: 'tip_radius', r: v }, 'tip_radius', v); });
+for (const id of ['c-schemesolid', 'c-schemeA', 'c-schemeB']) {
+  $(id).addEventListener('change', (e) => ask({ type: 'scheme', scheme: e.target.value }, 'scheme', e.target.value));
+}
+$('c-weights').addEventListener('change', (e) => ask({ type: 'weights', mode: e.target.value }, 'weights', e.target.value));
+$('c-gravity').addEventListener('change', (e) => ask({ type: 'gravity', on: e.target.checked }, 'gravity', e.target.checked));
+$('c-model').addEventListener('change', (e) => ask({ type: 'model', name: e.target.value }, 'label', e.target.value));
+function resetDefaults() { pending.clear(); send({ type: 'reset' }); }
+$('c-reset').addEventListener('click', resetDefaults);
 $('c-fixmode').addEventListener('change', (e) => {
   $('c-fixval').value = e.target.value === 'fraction' ? '0.1' : '0.0';
 });
@@ -756,17 +811,17 @@ function applyState(s) {
   hook.state = s;
   $('h-model').textContent = s.label;
   if (hook.building) return; // the controls keep what was asked until the new model answers
-  const set = (el, v, show) => { if (el !== moving) el.value = v; show(); };
-  set(E, Math.log10(s.E).toFixed(2), showE);
-  if (E !== moving) $('o-E').textContent = Math.round(s.E);
-  set(NU, s.nu, showNu);
-  set(MASS, s.mass, showMass);
-  set(RADIUS, Math.round(s.radius * 1000), showR);
-  set(TIP, Math.round(s.tip_radius * 1000), showTip);
-  $('c-scheme' + s.scheme).checked = true;
-  $('c-weights').value = s.weights;
-  $('c-gravity').checked = s.gravity;
-  if (s.label === 'anatomical' || s.label === 'breast') $('c-model').value = s.label;
+  const set = (key, el, v, show) => { if (settled(key, s[key]) && el !== moving) el.value = v; show(); };
+  set('E', E, Math.log10(s.E).toFixed(2), showE);
+  if (E !== moving && !pending.has('E')) $('o-E').textContent = Math.round(s.E);
+  set('nu', NU, s.nu, showNu);
+  set('mass', MASS, s.mass, showMass);
+  set('radius', RADIUS, Math.round(s.radius * 1000), showR);
+  set('tip_radius', TIP, Math.round(s.tip_radius * 1000), showTip);
+  if (settled('scheme', s.scheme)) $('c-scheme' + s.scheme).checked = true;
+  if (settled('weights', s.weights)) $('c-weights').value = s.weights;
+  if (settled('gravity', s.gravity)) $('c-gravity').checked = s.gravity;
+  if (settled('label', s.label) && (s.label === 'anatomical' || s.label === 'breast')) $('c-model').value = s.label;
 }
 
 async function upload() {
@@ -790,7 +845,8 @@ function showMsg(text, kind) {
   el.textContent = text;
   el.className = 'msg ' + kind;
   clearTimeout(msgTimer);
-  msgTimer = setTimeout(() => { el.textContent = ''; }, kind === 'error' ? 12000 : 6000);
+  // an error stays until the next message (a busy page may not look for a while); news fades
+  if (kind !== 'error') msgTimer = setTimeout(() => { el.textContent = ''; }, 6000);
 }
 
 // ---------------------------------------------------------------- trainer
