@@ -34,9 +34,9 @@ bench: setup
 validate: setup
 	.venv/bin/volspring validate --out docs/validation
 
-# refresh the committed docs/screenshot.png (tests write theirs under out/test-artifacts/)
+# refresh the committed docs/screenshot.png and docs/viewer/ (tests write theirs under out/test-artifacts/)
 screenshots: setup
-	VOLSPRING_SCREENSHOT_DIR=docs .venv/bin/python -m pytest -q tests/test_browser.py
+	VOLSPRING_SCREENSHOT_DIR=docs .venv/bin/python -m pytest -q tests/test_browser.py tests/test_trainer_browser.py
 
 clean:
 	rm -rf target .venv web/node_modules out/wheels python/volspring/apps/viewer

@@ -472,7 +472,8 @@ def main(argv=None) -> int:
     q.add_argument("--json", action="store_true", help="print one JSON line")
     q.set_defaults(func=cmd_press)
     q = sub.add_parser("demo", help="palpate a model in the browser")
-    q.add_argument("--model", default="breast", help="breast | cube | sphere | a mesh file")
+    q.add_argument("--model", default="anatomical",
+                   help="anatomical (the breast with a nipple) | breast (the plain dome) | cube | sphere | a mesh file")
     q.add_argument("--host", default="127.0.0.1")
     q.add_argument("--port", type=_ranged(int, 1, 65535, what="a port number"), default=8000)
     q.add_argument("--no-browser", action="store_true")
