@@ -194,48 +194,52 @@ def test_an_exploded_state_is_a_fault_with_zero_force_and_reset_recovers():
         assert np.abs(rt.positions() - rest).max() < 1e-6
 
 
+def _sample_forces(rt, count, pause):
+    """(read time s, feedback force N) pairs, `pause` s apart."""
+    out = []
+    for _ in range(count):
+        f = rt.feedback_force()
+        out.append((time.perf_counter(), np.array(f)))
+        time.sleep(pause)
+    return np.array([t for t, _ in out]), np.array([f for _, f in out])
+
+
+def _assert_rate_limited(times, forces, rate_limit, haptic_rate_hz=4000.0):
+    """The rate limit is in N/s (docs/model.md §10.1): between two reads the
+    force moves at most that times the time between them, plus the two
+    haptic ticks (§16) a read can fall on either side of."""
+    jumps = np.linalg.norm(np.diff(forces, axis=0), axis=1)
+    allowed = rate_limit * (np.diff(times) + 2.0 / haptic_rate_hz)
+    assert (jumps <= allowed + 1e-9).all(), (jumps / allowed).max()
+
+
 @pytest.mark.parametrize("depth", [0.2, 9.0])
 def test_the_device_force_stays_within_the_force_and_rate_limits(breast_model, depth):
     # Regression: a 20 cm teleport gave 10-30 N, 9 m inside 490-1,790 N.
     p0 = np.array([0.01, -0.036, 0.0503])
     with vs.Realtime(breast_model, tool="patch") as rt:
         assert rt.force_limit == 8.0 and rt.force_rate_limit == 1000.0
-        per_step = rt.force_rate_limit / rt.rate_hz
         rt.set_device(tuple(p0 - [0.0, 0.0, 0.001]))
         assert _wait_for(lambda: rt.frame()["contact"] is not None)
         rt.set_device(tuple(p0 - [0.0, 0.0, depth]))
-        samples = []
-        for _ in range(200):
-            f = rt.frame()
-            samples.append((f["step"], np.array(f["feedback_force"])))
-            time.sleep(0.002)
+        times, forces = _sample_forces(rt, 200, 0.002)
         st = rt.stats()
-    steps = np.array([s for s, _ in samples])
-    forces = np.array([f for _, f in samples])
     assert np.isfinite(forces).all()
     mags = np.linalg.norm(forces, axis=1)
     assert mags.max() <= 8.0, mags.max()
-    # The limit is reached (the press is far past it) but not in one step.
+    # The limit is reached (the press is far past it) but not at once.
     assert mags.max() > 7.9, st
-    jumps = np.linalg.norm(np.diff(forces, axis=0), axis=1)
-    assert (jumps <= per_step * np.diff(steps) + 1e-9).all(), (jumps / np.maximum(np.diff(steps), 1)).max()
+    _assert_rate_limited(times, forces, 1000.0)
     assert st["force_limited"] > 0 and st["status"] == "running"
 
 
 def test_force_limits_are_configurable_and_checked(breast_model):
     p0 = np.array([0.01, -0.036, 0.0503])
     with vs.Realtime(breast_model, force_limit=2.0, force_rate_limit=100.0, tool="patch") as rt:
-        per_step = 100.0 / rt.rate_hz
         rt.set_device(tuple(p0 - [0.0, 0.0, 0.2]))
-        samples = [(rt.frame()["step"], np.array(rt.frame()["feedback_force"])) for _ in range(1)]
-        for _ in range(100):
-            time.sleep(0.003)
-            f = rt.frame()
-            samples.append((f["step"], np.array(f["feedback_force"])))
-    forces = np.array([f for _, f in samples])
-    steps = np.array([s for s, _ in samples])
+        times, forces = _sample_forces(rt, 100, 0.003)
     assert np.linalg.norm(forces, axis=1).max() <= 2.0
-    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= per_step * np.diff(steps) + 1e-9).all()
+    _assert_rate_limited(times, forces, 100.0)
     for bad in [dict(force_limit=0.0), dict(force_limit=float("nan")), dict(force_rate_limit=-1.0),
                 dict(force_rate_limit=float("inf"))]:
         with pytest.raises(ValueError, match="force"):
@@ -380,16 +384,9 @@ def test_the_sphere_tool_force_keeps_to_the_limits():
         rt.set_device(tuple(top + [0.0, 0.0, r - 0.001]))
         assert _wait_for(lambda: rt.frame()["contact"] is not None)
         rt.set_device(tuple(top + [0.0, 0.0, r - 0.006]))
-        per_step = rt.force_rate_limit / rt.rate_hz
-        samples = []
-        for _ in range(150):
-            f = rt.frame()
-            samples.append((f["step"], np.array(f["feedback_force"])))
-            time.sleep(0.002)
+        times, forces = _sample_forces(rt, 150, 0.002)
         assert rt.stats()["status"] == "running"
-    steps = np.array([s for s, _ in samples])
-    forces = np.array([f for _, f in samples])
     mags = np.linalg.norm(forces, axis=1)
     assert np.isfinite(forces).all() and mags.max() <= 0.5
     assert mags.max() > 0.49
-    assert (np.linalg.norm(np.diff(forces, axis=0), axis=1) <= per_step * np.diff(steps) + 1e-9).all()
+    _assert_rate_limited(times, forces, 1000.0)

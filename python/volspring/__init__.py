@@ -17,6 +17,7 @@ from . import geometry  # noqa: F401
 from .geometry import shapes  # noqa: F401
 from .geometry.mesh import Mesh, MeshError, load, save, repair, check  # noqa: F401
 from .core import Material, Model, Simulation, VolumeMassSpring  # noqa: F401
+from .tissue import Inclusion, Skin  # noqa: F401
 
 try:  # the real-time loop is optional in builds without threads
     from .realtime import Realtime  # noqa: F401
@@ -26,4 +27,4 @@ from . import haptics  # noqa: F401  (devices over UDP; the bridge is apps/hapti
 
 __version__ = "0.1.0"
 __all__ = ["shapes", "Mesh", "MeshError", "load", "save", "repair", "check",
-           "Material", "Model", "Simulation", "VolumeMassSpring", "Realtime", "haptics"]
+           "Material", "Inclusion", "Skin", "Model", "Simulation", "VolumeMassSpring", "Realtime", "haptics"]

@@ -10,12 +10,19 @@ class Realtime(_core.CoreRealtime):
     Realtime(model, rate_hz=1000.0, radius=0.02, weights="runtime",
              coupling_stiffness=200.0, coupling_damping=0.5, tip_radius=0.008,
              solver="direct-single", locality=1.0, tool="sphere", force_limit=8.0,
-             force_rate_limit=1000.0)
+             force_rate_limit=1000.0, haptic_rate_hz=4000.0)
 
     The default tool is a rigid sphere of radius `tip_radius` (a fingertip,
     8 mm) whose centre is the device point, in implicit contact with the
     surface (docs/model.md §14): the force is the tissue's. tool="patch" is
     the older spring-coupled patch probe (§9).
+
+    Multirate (docs/model.md §16): the body is stepped at the rate its
+    step allows (rate_hz is asked for, stats()["rate_hz"] is what it gets),
+    while a haptic thread at haptic_rate_hz computes the device force from
+    the contact's local stiffness that each step publishes; feedback_force()
+    is that force, model_force() the step's own. haptic_rate_hz=None runs
+    single-rate (the device force is the step's).
 
     rate_hz must lie in [1, 20000] Hz. set_device(position) moves the tool
     (m); release() lifts it; positions(), feedback_force() (N),

@@ -830,7 +830,8 @@ impl PyRealtime {
     #[pyo3(signature = (model, rate_hz=1000.0, radius=0.02, weights="runtime", coupling_stiffness=200.0,
                         coupling_damping=0.5, tip_radius=0.008, solver="direct-single", locality=1.0, tool="sphere",
                         force_limit=vs::realtime::DEFAULT_FORCE_LIMIT,
-                        force_rate_limit=vs::realtime::DEFAULT_FORCE_RATE_LIMIT))]
+                        force_rate_limit=vs::realtime::DEFAULT_FORCE_RATE_LIMIT,
+                        haptic_rate_hz=Some(vs::haptic::DEFAULT_HAPTIC_RATE_HZ)))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -846,6 +847,7 @@ impl PyRealtime {
         tool: &str,
         force_limit: f64,
         force_rate_limit: f64,
+        haptic_rate_hz: Option<f64>,
     ) -> PyResult<Self> {
         let kind = parse(
             "tool",
@@ -878,6 +880,7 @@ impl PyRealtime {
             settings,
             force_limit,
             force_rate_limit,
+            haptic_rate_hz,
         };
         let model = model.inner.clone();
         let mut rt = py.detach(|| vs::realtime::Realtime::start(model, None, config)).map_err(to_py)?;
@@ -951,16 +954,29 @@ impl PyRealtime {
         d.set_item("time", f.time)?;
         d.set_item("positions", a.into_pyarray(py))?;
         d.set_item("feedback_force", (f.feedback_force.x, f.feedback_force.y, f.feedback_force.z))?;
+        d.set_item("model_force", (f.model_force.x, f.model_force.y, f.model_force.z))?;
         d.set_item("contact", f.contact.map(|c| (c.x, c.y, c.z)))?;
         d.set_item("volume_deviation_percent", 100.0 * f.volume_deviation)?;
         d.set_item("status", status_name(f.status))?;
         d.set_item("error", f.error)?;
         Ok(d)
     }
-    /// Force on the device, N (3,).
+    /// Force on the device, N (3,): the haptic loop's newest when
+    /// multirate (docs/model.md §16), else the step's.
     fn feedback_force(&mut self) -> PyResult<(f64, f64, f64)> {
         let f = self.rt()?.latest().feedback_force;
         Ok((f.x, f.y, f.z))
+    }
+    /// The global step's own force on the device at its tool position, N
+    /// (3,), within the force limit: what the full model says (§16).
+    fn model_force(&mut self) -> PyResult<(f64, f64, f64)> {
+        let f = self.rt()?.latest().model_force;
+        Ok((f.x, f.y, f.z))
+    }
+    /// The haptic loop runs (haptic_rate_hz was not None).
+    #[getter]
+    fn multirate(&self) -> PyResult<bool> {
+        Ok(self.inner.as_ref().ok_or_else(stopped)?.is_multirate())
     }
     fn contact_point(&mut self) -> PyResult<Option<(f64, f64, f64)>> {
         Ok(self.rt()?.latest().contact.map(|c| (c.x, c.y, c.z)))
@@ -968,7 +984,10 @@ impl PyRealtime {
     /// Loop timing and health: rate_hz, step_median_us, step_p99_us, step_max_us,
     /// overruns, steps, time, volume_deviation_percent, running, status
     /// ("running" or "fault"), error (the fault's message or None), faults,
-    /// resets, force_limited (steps the force or rate limit cut).
+    /// resets, force_limited (steps or haptic ticks the force or rate limit
+    /// cut); haptic_rate_hz, haptic_p99_us (99th percentile of the interval
+    /// between haptic ticks), haptic_compute_p99_us, haptic_ticks (§16; zero
+    /// when single-rate).
     fn stats<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
         let rt = self.rt()?;
         let running = rt.is_running();
@@ -989,6 +1008,10 @@ impl PyRealtime {
         d.set_item("faults", s.faults)?;
         d.set_item("resets", s.resets)?;
         d.set_item("force_limited", s.force_limited)?;
+        d.set_item("haptic_rate_hz", s.haptic_rate_hz)?;
+        d.set_item("haptic_p99_us", s.haptic_p99_us)?;
+        d.set_item("haptic_compute_p99_us", s.haptic_compute_p99_us)?;
+        d.set_item("haptic_ticks", s.haptic_ticks)?;
         Ok(d)
     }
     /// The loop thread is alive and stepping: False after stop() and while

@@ -10,7 +10,7 @@
 //! `A_ij = n_iᵀ [S⁻¹ (n_j e_j)]_i` (James & Pai's ArtDefo). The felt force
 //! is therefore the tissue's own, not a coupling spring's.
 
-use crate::geometry::Vec3;
+use crate::geometry::{Mat3, Vec3};
 
 /// The tool: a rigid sphere, centre in m, radius in m.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,6 +44,10 @@ pub struct Contact {
     pub node_force: Vec<f64>,
     /// Node normals `n_j` (unit, out of the tool) of the contact nodes.
     pub node_normal: Vec<Vec3>,
+    /// The contact stiffness the tool feels, `K_tool = Nᵀ A⁻¹ N` (N/m,
+    /// §16.1): moving the tool by `δc` with the same contact nodes changes
+    /// the device's force by `-K_tool δc`. Zero without contact.
+    pub tool_stiffness: Mat3,
     // Cached columns S⁻¹ e_{3j+a} (a = 0, 1, 2) of a node, 3 × 3n values,
     // valid for one factorisation (`generation`).
     slot_of: Vec<u32>,
@@ -62,6 +66,9 @@ pub struct Contact {
     batch: Vec<usize>,
     batch_columns: Vec<f64>,
     previous: Vec<usize>,
+    // The last active set whose forces all pushed, and those forces.
+    good: Vec<usize>,
+    good_lambda: Vec<f64>,
 }
 
 /// Solves for the contact forces given the unconstrained update `delta`
@@ -80,6 +87,7 @@ pub fn solve_contact(
     mut column: impl FnMut(&[usize], &mut [f64]),
 ) -> usize {
     contact.force = Vec3::zeros();
+    contact.tool_stiffness = Mat3::zeros();
     // The last solve's contact nodes start the next one active: a rim node
     // then does not flip in and out between Newton iterations.
     std::mem::swap(&mut contact.nodes, &mut contact.previous);
@@ -114,10 +122,10 @@ pub fn solve_contact(
         let dist = d.norm();
         // A margin: a node just outside may be pulled in by its neighbours' forces.
         if dy.norm().min(dist) < 1.5 * r && dist > 1e-9 * r {
-            let nrm = d / dist;
+            let (nrm, gap) = (d / dist, dist - r);
             contact.candidates.push(j);
             contact.cand_normal.push(nrm);
-            contact.cand_gap.push(dist - r + nrm.dot(&dj));
+            contact.cand_gap.push(gap + nrm.dot(&dj));
         }
     }
     let m = contact.candidates.len();
@@ -135,6 +143,9 @@ pub fn solve_contact(
         }
     }
     contact.gap_now.resize(m, 0.0);
+    contact.good.clear();
+    contact.good_lambda.clear();
+    let mut converged = false;
     for _round in 0..4 * m + 8 {
         // Columns for the active nodes that have none yet, in one batch:
         // the solves stream the factor once for all of them.
@@ -183,6 +194,10 @@ pub fn solve_contact(
             contact.active.remove(p);
             continue;
         }
+        contact.good.clear();
+        contact.good.extend_from_slice(&contact.active);
+        contact.good_lambda.clear();
+        contact.good_lambda.extend_from_slice(&contact.lambda);
         // Add every violated node at once (their columns come in one batch).
         let before = contact.active.len();
         for c in 0..m {
@@ -196,8 +211,17 @@ pub fn solve_contact(
             }
         }
         if contact.active.len() == before {
+            converged = true;
             break;
         }
+    }
+    if !converged {
+        // The rounds ran out with the set still changing (nodes cycling in
+        // and out on a rim): keep the last set whose forces all pushed, so
+        // every active node has its force and its columns. (Indexing the
+        // grown set past its forces panicked: a fault in the loop.)
+        std::mem::swap(&mut contact.active, &mut contact.good);
+        std::mem::swap(&mut contact.lambda, &mut contact.good_lambda);
     }
     // Apply: delta += Σ λ_p S⁻¹(n_p e_p).
     for (p, &cp) in contact.active.iter().enumerate() {
@@ -211,7 +235,43 @@ pub fn solve_contact(
         contact.node_force.push(lam);
         contact.node_normal.push(nrm);
     }
+    contact.tool_stiffness = tool_stiffness(contact);
     solves
+}
+
+/// `K_tool = Nᵀ A⁻¹ N` over the final active set (§16.1): the gaps move by
+/// `-N δc` when the tool moves by `δc`, so `δλ = A⁻¹ N δc` and the force
+/// on the tissue `Σ λ_j n_j` by `Nᵀ A⁻¹ N δc`. Symmetric positive
+/// semi-definite; a few k×k solves (k contact nodes), nothing of size n.
+fn tool_stiffness(contact: &mut Contact) -> Mat3 {
+    let k = contact.active.len();
+    if k == 0 || contact.active.iter().any(|&c| contact.slot_of[contact.candidates[c]] == u32::MAX) {
+        return Mat3::zeros();
+    }
+    contact.a.resize(k * k, 0.0);
+    contact.l.resize(k * k, 0.0);
+    contact.lambda.resize(k, 0.0);
+    for (q, &cq) in contact.active.iter().enumerate() {
+        for (p, &cp) in contact.active.iter().enumerate() {
+            contact.a[p * k + q] = response(contact, cp, cq);
+        }
+    }
+    let mut out = Mat3::zeros();
+    for axis in 0..3 {
+        for (p, &cp) in contact.active.iter().enumerate() {
+            contact.lambda[p] = contact.cand_normal[cp][axis];
+        }
+        if !cholesky_solve(&contact.a, &mut contact.l, &mut contact.lambda, k) {
+            return Mat3::zeros();
+        }
+        for (p, &cp) in contact.active.iter().enumerate() {
+            let y = contact.lambda[p];
+            for row in 0..3 {
+                out[(row, axis)] += contact.cand_normal[cp][row] * y;
+            }
+        }
+    }
+    0.5 * (out + out.transpose())
 }
 
 /// `n_pᵀ [S⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per newton on

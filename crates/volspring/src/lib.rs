@@ -12,6 +12,7 @@ pub mod contact;
 pub mod error;
 pub mod forces;
 pub mod geometry;
+pub mod haptic;
 pub mod interaction;
 pub mod linear;
 pub mod material;

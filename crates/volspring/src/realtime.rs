@@ -9,6 +9,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::Vec3;
+use crate::haptic::{gather_patch, local_force, LocalContact, DEFAULT_HAPTIC_RATE_HZ};
 use crate::interaction::{runtime_weights, Probe, ProbeKind, ProbeState};
 use crate::model::Model;
 use crate::solver::{step_implicit, ImplicitSettings, StateCheck};
@@ -101,6 +102,13 @@ pub struct LoopStats {
     pub faults: u64,
     /// Steps whose device force the force or rate limit cut (§10.1).
     pub force_limited: u64,
+    /// Haptic loop (§16): ticks since start, achieved rate over its window
+    /// (Hz), the 99th percentile of the interval between ticks and of a
+    /// tick's own work (µs). Zero when the loop runs single-rate.
+    pub haptic_ticks: u64,
+    pub haptic_rate_hz: f64,
+    pub haptic_p99_us: f64,
+    pub haptic_compute_p99_us: f64,
 }
 
 /// What the loop publishes after every step.
@@ -111,8 +119,12 @@ pub struct Frame {
     pub time: f64,
     /// Positions, m, single precision for transport, shape (n,).
     pub positions: Vec<[f32; 3]>,
-    /// Force on the device, N, within the force and rate limits (§10.1).
+    /// Force on the device, N, within the force and rate limits (§10.1):
+    /// the haptic loop's newest (§16), or the global step's when single-rate.
     pub feedback_force: Vec3,
+    /// The global step's own force on the device at its tool position, N,
+    /// within the force limit (what the full model says, §16).
+    pub model_force: Vec3,
     /// Contact point on the surface, m, if touching.
     pub contact: Option<Vec3>,
     /// (V - V0)/V0.
@@ -139,6 +151,9 @@ pub struct RealtimeConfig {
     pub force_limit: f64,
     /// Largest change of the device force, N/s (§10.1).
     pub force_rate_limit: f64,
+    /// Rate of the haptic loop (§16), Hz; None: single-rate, the device
+    /// force is the global step's.
+    pub haptic_rate_hz: Option<f64>,
 }
 
 impl Default for RealtimeConfig {
@@ -151,6 +166,7 @@ impl Default for RealtimeConfig {
             settings: ImplicitSettings::realtime(),
             force_limit: DEFAULT_FORCE_LIMIT,
             force_rate_limit: DEFAULT_FORCE_RATE_LIMIT,
+            haptic_rate_hz: Some(DEFAULT_HAPTIC_RATE_HZ),
         }
     }
 }
@@ -162,6 +178,13 @@ impl RealtimeConfig {
                 "rate_hz = {} must lie in [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz",
                 self.rate_hz
             )));
+        }
+        if let Some(h) = self.haptic_rate_hz {
+            if !(MIN_RATE_HZ..=MAX_RATE_HZ).contains(&h) {
+                return Err(Error::Input(format!(
+                    "haptic_rate_hz = {h} must lie in [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz (or None for single-rate)"
+                )));
+            }
         }
         if !(self.radius.is_finite() && self.radius > 0.0) {
             return Err(Error::Input(format!("radius = {} m must be positive", self.radius)));
@@ -187,8 +210,21 @@ pub struct Realtime {
     running: Arc<AtomicBool>,
     halted: Arc<AtomicBool>,
     thread: Option<JoinHandle<State>>,
+    /// The haptic loop's output and thread (§16), when multirate.
+    haptic: Option<(Output<HapticOut>, JoinHandle<()>)>,
     pub model: Arc<Model>,
     pub config: RealtimeConfig,
+}
+
+/// What the haptic loop publishes every tick (§16).
+#[derive(Clone, Copy, Debug, Default)]
+struct HapticOut {
+    force: Vec3,
+    ticks: u64,
+    rate_hz: f64,
+    interval_p99_us: f64,
+    compute_p99_us: f64,
+    force_limited: u64,
 }
 
 impl Realtime {
@@ -229,6 +265,7 @@ impl Realtime {
             time: state.time,
             positions: state.positions.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect(),
             feedback_force: Vec3::zeros(),
+            model_force: Vec3::zeros(),
             contact: None,
             volume_deviation: 0.0,
             stats: LoopStats::default(),
@@ -247,14 +284,33 @@ impl Realtime {
         let (frame_tx, output) = triple_buffer(&frame0);
         let running = Arc::new(AtomicBool::new(true));
         let halted = Arc::new(AtomicBool::new(false));
+        // Multirate (§16): the device input goes to the haptic loop, which
+        // passes it on to the global loop and reads back its local contact.
+        let (global_rx, local, haptic) = match config.haptic_rate_hz {
+            None => (input_rx, None, None),
+            Some(rate) => {
+                let (fwd_tx, fwd_rx) = triple_buffer(&input0);
+                let m = &model.material;
+                let local0 = LocalContact::new(config.probe.tip_radius, m.youngs_modulus / (1.0 - m.poisson_ratio.powi(2)));
+                let (local_tx, local_rx) = triple_buffer(&local0);
+                let (out_tx, out_rx) = triple_buffer(&HapticOut::default());
+                let running = running.clone();
+                let limits = (config.force_limit, config.force_rate_limit);
+                let t = std::thread::Builder::new()
+                    .name("volspring-haptic".into())
+                    .spawn(move || run_haptic(rate, limits, input_rx, fwd_tx, local_rx, out_tx, running))
+                    .map_err(|e| Error::Input(format!("could not start the haptic thread: {e}")))?;
+                (fwd_rx, Some(local_tx), Some((out_rx, t)))
+            }
+        };
         let thread = {
             let (model, running, halted) = (model.clone(), running.clone(), halted.clone());
             std::thread::Builder::new()
                 .name("volspring-realtime".into())
-                .spawn(move || run(model, state, config, dt, input_rx, frame_tx, running, halted))
+                .spawn(move || run(model, state, config, dt, global_rx, frame_tx, local, running, halted))
                 .map_err(|e| Error::Input(format!("could not start the loop thread: {e}")))?
         };
-        Ok(Realtime { input, current: input0, output, running, halted, thread: Some(thread), model, config })
+        Ok(Realtime { input, current: input0, output, running, halted, thread: Some(thread), haptic, model, config })
     }
 
     /// Sends the device input (never blocks). A reset is a one-shot
@@ -280,9 +336,23 @@ impl Realtime {
         &self.current
     }
 
-    /// The newest frame (never blocks; a consistent copy of one step).
+    /// The newest frame (never blocks; a consistent copy of one step),
+    /// with the haptic loop's newest force and timing when multirate.
     pub fn latest(&mut self) -> &Frame {
-        self.output.read()
+        self.output.read();
+        if let Some((out, _)) = &mut self.haptic {
+            let h = *out.read();
+            let frame = self.output.output_buffer_mut();
+            // A fault zeroes the force at once (§10.2): the haptic loop
+            // hears of it one tick later, the frame already knows.
+            frame.feedback_force = if frame.status == LoopStatus::Fault { Vec3::zeros() } else { h.force };
+            frame.stats.haptic_ticks = h.ticks;
+            frame.stats.haptic_rate_hz = h.rate_hz;
+            frame.stats.haptic_p99_us = h.interval_p99_us;
+            frame.stats.haptic_compute_p99_us = h.compute_p99_us;
+            frame.stats.force_limited = h.force_limited;
+        }
+        self.output.output_buffer()
     }
 
     /// The thread is alive and stepping (not stopped, not halted on a fault).
@@ -300,6 +370,11 @@ impl Realtime {
         self.thread.as_ref().is_none_or(|t| t.is_finished())
     }
 
+    /// The haptic loop runs (§16): the device force comes from it.
+    pub fn is_multirate(&self) -> bool {
+        self.haptic.is_some()
+    }
+
     /// Tells the loop to end and wakes it if it sleeps; does not wait.
     pub fn request_stop(&self) {
         self.running.store(false, Ordering::Release);
@@ -312,7 +387,11 @@ impl Realtime {
     /// it. Waits for the step under way at most, never for the period.
     pub fn stop(&mut self) -> Option<State> {
         self.request_stop();
-        self.thread.take().and_then(|t| t.join().ok())
+        let state = self.thread.take().and_then(|t| t.join().ok());
+        if let Some((_, t)) = self.haptic.take() {
+            let _ = t.join();
+        }
+        state
     }
 }
 
@@ -498,9 +577,12 @@ fn run(
     dt0: f64,
     mut input_rx: Output<DeviceInput>,
     mut frame_tx: Input<Frame>,
+    mut local_tx: Option<Input<LocalContact>>,
     running: Arc<AtomicBool>,
     halted: Arc<AtomicBool>,
 ) -> State {
+    let mut patch_scratch: Vec<(f64, usize)> = Vec::with_capacity(model.n_surface);
+    let mut model_force = Vec3::zeros();
     let n = model.n_nodes();
     let mut dt = 1.0 / config.rate_hz;
     let mut period = Duration::from_secs_f64(dt);
@@ -551,6 +633,7 @@ fn run(
                 .unwrap_or_else(|p| Err(format!("internal error (please report): {}", panic_text(&*p))));
             match outcome {
                 Ok((force, limited)) => {
+                    model_force = force;
                     // Between two forces within the limit, so within it but for rounding.
                     let out = clamp_norm(limit_rate(device_force, force, max_force_step), config.force_limit);
                     if limited || out != force {
@@ -562,6 +645,7 @@ fn run(
                     // §10.2: zero the force at once (no ramp), hold at rest.
                     tick.rest();
                     device_force = Vec3::zeros();
+                    model_force = Vec3::zeros();
                     error = Some(e);
                     fault_seq += 1;
                     stats.faults += 1;
@@ -610,6 +694,7 @@ fn run(
                 *dst = [p.x as f32, p.y as f32, p.z as f32];
             }
             frame.feedback_force = device_force;
+            frame.model_force = model_force;
             frame.contact = tick.probe.contact_point(state);
             frame.volume_deviation = state.volume / model.rest_volume - 1.0;
             frame.stats = stats;
@@ -620,6 +705,32 @@ fn run(
             }
         }
         frame_tx.publish();
+        if let Some(tx) = &mut local_tx {
+            // §16: what the haptic loop needs until the next step.
+            let (state, model) = (&tick.state, &tick.model);
+            let local = tx.input_buffer_mut();
+            local.step = stats.steps;
+            local.centre = state.contact.tool.map(|t| t.centre);
+            local.radius = tick.probe.probe.tip_radius;
+            local.force = model_force;
+            local.stiffness = state.contact.tool_stiffness;
+            local.touching = !state.contact.nodes.is_empty();
+            local.coupled = tick.probe.probe.kind == ProbeKind::Patch;
+            local.fault = error.is_some();
+            match local.centre {
+                // Where the device can reach before the next step (a hand
+                // at 1 m/s covers 2 cm in 20 ms): the first touch's surface.
+                Some(c) if !local.coupled => gather_patch(
+                    &state.positions[..model.n_surface],
+                    c,
+                    local.radius + 0.02,
+                    &mut patch_scratch,
+                    &mut local.patch,
+                ),
+                _ => local.patch.clear(),
+            }
+            tx.publish();
+        }
         // Park (stop() unparks) until 200 µs before the tick, spin the rest.
         let now = Instant::now();
         if next > now {
@@ -641,4 +752,80 @@ fn run(
         }
     }
     tick.state
+}
+
+/// The haptic loop (§16): each tick, pass the device input on to the global
+/// loop, turn it into a force with the newest local contact, limit it
+/// (§10.1) and publish it. Nothing here allocates or locks.
+fn run_haptic(
+    rate_hz: f64,
+    (force_limit, force_rate_limit): (f64, f64),
+    mut input_rx: Output<DeviceInput>,
+    mut fwd_tx: Input<DeviceInput>,
+    mut local_rx: Output<LocalContact>,
+    mut out_tx: Input<HapticOut>,
+    running: Arc<AtomicBool>,
+) {
+    let dt = 1.0 / rate_hz;
+    let period = Duration::from_secs_f64(dt);
+    let max_step = force_rate_limit * dt;
+    const WINDOW: usize = 4000;
+    let (mut intervals, mut works) = (vec![0.0f64; WINDOW], vec![0.0f64; WINDOW]);
+    let mut sorted = vec![0.0f64; WINDOW];
+    let mut out = HapticOut::default();
+    let (mut filled, mut window_ticks) = (0usize, 0u64);
+    let mut window_start = Instant::now();
+    let mut last = Instant::now();
+    let mut next = Instant::now() + period;
+    while running.load(Ordering::Acquire) {
+        let t0 = Instant::now();
+        let inp = *input_rx.read();
+        fwd_tx.write(inp);
+        let local = local_rx.read();
+        let target = local_force(local, inp.device);
+        let force = if local.fault || !target.iter().all(|c| c.is_finite()) {
+            // §10.2: a fault zeroes the force at once, without a ramp.
+            Vec3::zeros()
+        } else {
+            clamp_norm(limit_rate(out.force, clamp_norm(target, force_limit), max_step), force_limit)
+        };
+        if force != target && !local.fault {
+            out.force_limited += 1;
+        }
+        out.force = force;
+        let now = Instant::now();
+        let k = out.ticks as usize % WINDOW;
+        intervals[k] = (now - last).as_secs_f64();
+        works[k] = (now - t0).as_secs_f64();
+        last = now;
+        filled = (filled + 1).min(WINDOW);
+        out.ticks += 1;
+        window_ticks += 1;
+        let w = window_start.elapsed().as_secs_f64();
+        if w >= 0.5 {
+            out.rate_hz = window_ticks as f64 / w;
+            for (src, p99) in [(&intervals, &mut out.interval_p99_us), (&works, &mut out.compute_p99_us)] {
+                sorted[..filled].copy_from_slice(&src[..filled]);
+                sorted[..filled].sort_unstable_by(f64::total_cmp);
+                *p99 = percentile(&sorted[..filled], 0.99) * 1e6;
+            }
+            window_start = Instant::now();
+            window_ticks = 0;
+        }
+        out_tx.write(out);
+        // Park until 60 µs before the tick (a timer's slack), spin the rest.
+        let now = Instant::now();
+        if next > now {
+            let wake = next - Duration::from_micros(60);
+            if now < wake {
+                std::thread::park_timeout(wake - now);
+            }
+            while running.load(Ordering::Relaxed) && Instant::now() < next {
+                std::hint::spin_loop();
+            }
+            next += period;
+        } else {
+            next = now + period;
+        }
+    }
 }

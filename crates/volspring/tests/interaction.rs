@@ -251,7 +251,10 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
         let model = Arc::new(cube_model());
         let config = RealtimeConfig { probe, force_limit: limit, force_rate_limit: rate, ..Default::default() };
         let mut rt = Realtime::start(model.clone(), None, config).unwrap();
-        let dt = 1.0 / rt.config.rate_hz; // the rate held (§10)
+        // The limit is in N/s (§10.1): between two reads the force moves at
+        // most that times the time between them, plus the two haptic ticks
+        // (§16) a read can fall on either side of.
+        let tick = 1.0 / config.haptic_rate_hz.unwrap_or(rt.config.rate_hz);
         let mut inp = *rt.last_input();
         inp.device = Some(press_point(&model, &config, 0.001));
         rt.send(inp).unwrap();
@@ -259,13 +262,17 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
         inp.device = Some(press_point(&model, &config, depth));
         rt.send(inp).unwrap();
         let (mut last, mut peak) = (rt.latest().clone(), 0.0f64);
+        let mut read = std::time::Instant::now();
         for _ in 0..300 {
             std::thread::sleep(Duration::from_micros(700));
             let f = rt.latest().clone();
+            let now = std::time::Instant::now();
             let m = f.feedback_force.norm();
             assert!(m.is_finite() && m <= limit, "depth {depth}: {m} N over {limit} N");
             let jump = (f.feedback_force - last.feedback_force).norm();
-            assert!(jump <= rate * dt * (f.step - last.step) as f64 * (1.0 + 1e-9) + 1e-12, "depth {depth}: {jump} N");
+            let allowed = rate * ((now - read).as_secs_f64() + 2.0 * tick);
+            assert!(jump <= allowed * (1.0 + 1e-9) + 1e-12, "depth {depth}: {jump} N in more than {allowed} N");
+            read = now;
             assert_eq!(f.status, LoopStatus::Running, "depth {depth}: {:?}", f.error);
             peak = peak.max(m);
             last = f;

@@ -48,7 +48,8 @@ fn random_position(rng: &mut Rng) -> Vec3 {
     }
 }
 
-fn assert_sane(f: &Frame, prev: &Frame, config: &RealtimeConfig, what: &str) {
+/// `f` read `elapsed` s after `prev`.
+fn assert_sane(f: &Frame, prev: &Frame, elapsed: f64, config: &RealtimeConfig, what: &str) {
     let limit = config.force_limit;
     let m = f.feedback_force.norm();
     assert!(m.is_finite() && m <= limit, "{what}: force {:?} N", f.feedback_force);
@@ -58,8 +59,11 @@ fn assert_sane(f: &Frame, prev: &Frame, config: &RealtimeConfig, what: &str) {
     let jump = (f.feedback_force - prev.feedback_force).norm();
     // Faults drop the force at once (to zero); anything else keeps to the rate.
     if f.status == LoopStatus::Running && f.stats.faults == prev.stats.faults {
-        let bound = config.force_rate_limit / config.rate_hz * (f.step - prev.step) as f64;
-        assert!(jump <= bound * (1.0 + 1e-9) + 1e-12, "{what}: force jumped {jump} N in {} steps", f.step - prev.step);
+        // N/s (§10.1) over the time between the reads, plus the two ticks
+        // of the loop that sets the force (§16) a read can fall between.
+        let tick = 1.0 / config.haptic_rate_hz.unwrap_or(config.rate_hz);
+        let bound = config.force_rate_limit * (elapsed + 2.0 * tick);
+        assert!(jump <= bound * (1.0 + 1e-9) + 1e-12, "{what}: force jumped {jump} N in {elapsed} s");
     } else if f.status == LoopStatus::Fault {
         assert_eq!(f.feedback_force, Vec3::zeros(), "{what}: a fault zeroes the force");
         assert!(f.error.is_some(), "{what}: a fault says why");
@@ -91,6 +95,7 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
     // The rate the loop holds (lower than asked if a step does not fit, §10).
     let config = rt.config;
     let mut prev = rt.latest().clone();
+    let mut prev_read = std::time::Instant::now();
     let mut requested = 0u64;
     for k in 0..ACTIONS {
         let what = format!("seed {seed} action {k}");
@@ -126,7 +131,9 @@ fn run_case(seed: u64) -> (u64, u64, u64) {
         }
         std::thread::sleep(Duration::from_micros((rng.uniform() * 3000.0) as u64));
         let f = rt.latest().clone();
-        assert_sane(&f, &prev, &config, &what);
+        let now = std::time::Instant::now();
+        assert_sane(&f, &prev, (now - prev_read).as_secs_f64(), &config, &what);
+        prev_read = now;
         // Resets asked for in a burst may merge into one, never multiply.
         assert!(f.stats.resets <= requested, "{what}: {} resets for {requested} asked", f.stats.resets);
         prev = f;
