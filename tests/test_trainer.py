@@ -175,3 +175,20 @@ def test_anatomical_breast_is_a_closed_surface_no_larger_than_the_dome():
     assert top == pytest.approx(0.005, abs=1e-9)  # the nipple stands on the apex
     areola = vs.shapes.areola_nodes(a)
     assert 20 < areola.sum() < 200 and not np.any(areola & vs.shapes.base_nodes(a))
+
+
+# ---------------------------------------------------------------- the force to feel a lump
+
+def test_a_shallow_stiff_lump_is_felt_and_no_lump_is_not():
+    from volspring.apps.trainer.feel import FEEL_THRESHOLD, force_to_feel
+    m = vs.shapes.cube(n=8, size=0.05)
+    z = np.asarray(m.vertices)[:, 2]
+    plain = vs.Model(m, vs.Material(3000.0, 0.45, 0.5), fixed=z < z.min() + 1e-6)
+    top = (0.0, 0.0, 0.025)
+    shallow = plain.with_inclusions([vs.Inclusion((0.0, 0.0, 0.012), 0.006, 30000.0)])
+    r = force_to_feel(shallow, plain, top)
+    assert r["felt"] and r["needed_N"] == r["rows"][-1]["force_with_N"]
+    assert r["rows"][-1]["ratio"] >= 1 + FEEL_THRESHOLD
+    same = force_to_feel(plain, plain, top)
+    assert not same["felt"] and same["needed_N"] is None
+    assert [row["ratio"] for row in same["rows"]] == [1.0, 1.0, 1.0]

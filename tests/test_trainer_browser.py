@@ -150,6 +150,10 @@ def test_trainer_flow_end_to_end(browser, srv, tmp_path):
         assert sc["mean_error_m"] < T.HIT_TOLERANCE and sc["peak_force_N"] >= out["F"] * 0.5, sc
         text = page.inner_text("#t-score")
         assert "2 of 2" in text and "false marks" in text and "N" in text
+        # the force needed to feel the deepest lump follows (static presses on the server)
+        page.wait_for_function("volspring.caseState.feel", timeout=240000)
+        assert "N" in page.inner_text("#t-feel") and "fingertip" in page.inner_text("#t-feel") \
+            or "is felt" in page.inner_text("#t-feel")
         wait_frames(page, 3)
         shot(page, "trainer-4-revealed")
 

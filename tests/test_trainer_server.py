@@ -73,6 +73,14 @@ def test_case_flow_without_leaking_the_lumps(srv):
         assert s["mean_error_m"] == pytest.approx(0.004, abs=1e-6)
         assert s["time_s"] > 0 and s["peak_force_N"] == 0.0  # nobody pressed
         assert [l["center"] for l in done["lumps"]] == [l["center"] for l in expected["lumps"]]
+        # then the force needed to feel the deepest lump: a stiffer lump can
+        # only stiffen the breast, so no press over it may need less force
+        felt, _ = _until(c, lambda m: m["type"] == "case" and m.get("feel"), timeout=240)
+        feel = felt["feel"]
+        deepest = int(np.argmax([d["depth_m"] for d in truth]))
+        assert "error" not in feel and feel["lump"] == deepest and feel["rows"], feel
+        assert all(r["ratio"] >= 1.0 - 1e-9 for r in feel["rows"]), feel
+        assert feel["felt"] == (feel["rows"][-1]["ratio"] >= 1.0 + feel["threshold"])
         c.send({"type": "case_save"})
         saved, _ = _until(c, lambda m: m["type"] == "case_file")
         assert saved["case"] == expected

@@ -165,7 +165,26 @@ export class Trainer {
       <tr><th>time</th><td colspan="2">${sc.time_s.toFixed(0)} s</td></tr>
       <tr><th>largest force used</th><td colspan="2">${sc.peak_force_N.toFixed(2)} N</td></tr>
       ${rows}</table>
-      <div class="small">a mark finds a lump within its radius + ${mm(sc.tolerance_m)} mm of the skin over it</div>`;
+      <div class="small">a mark finds a lump within its radius + ${mm(sc.tolerance_m)} mm of the skin over it</div>
+      <div id="t-feel" class="small">${this.feelText(s, sc)}</div>`;
+  }
+
+  // the force the deepest lump needs to be felt (computed on the server after reveal), against the force used
+  feelText(s, sc) {
+    const f = s.feel;
+    if (!f) return 'computing the force needed to feel the deepest lump…';
+    if (f.error) return `the force needed could not be computed: ${f.error}`;
+    const used = `you pressed with up to ${sc.peak_force_N.toFixed(2)} N`;
+    const where = `the deepest lump (${f.lump + 1}, ${(1000 * f.lump_depth_m).toFixed(1)} mm deep)`;
+    const pct = Math.round(100 * f.threshold);
+    if (!f.felt) {
+      const last = f.rows[f.rows.length - 1];
+      return `${where} raises the force by only ${((last.ratio - 1) * 100).toFixed(0)}% at a ` +
+        `${(1000 * last.depth_m).toFixed(0)} mm press of the ${(1000 * f.tip_radius_m).toFixed(0)} mm fingertip ` +
+        `(under the ${pct}% taken as felt); ${used}`;
+    }
+    return `${where} is felt (+${pct}% or more) from a ${(1000 * f.depth_m).toFixed(0)} mm press, ` +
+      `${f.needed_N.toFixed(3)} N; ${used}`;
   }
 
   clear(list) {

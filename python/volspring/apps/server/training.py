@@ -17,6 +17,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from ..trainer import HIT_TOLERANCE, MAX_MARKS, lump_depths, random_case, score_marks, shape_mesh, validate_case
+from ..trainer.feel import force_to_feel
 from .protocol import BadMessage
 
 __all__ = ["TrainerSession", "handle_trainer", "end_case"]
@@ -39,6 +40,7 @@ class TrainerSession:
         self.t_end: Optional[float] = None
         self.peak_force = 0.0
         self.score: Optional[Dict[str, Any]] = None
+        self.feel: Optional[Dict[str, Any]] = None  # the force to feel the deepest lump, after reveal
 
     @property
     def revealed(self) -> bool:
@@ -72,7 +74,11 @@ class TrainerSession:
             out["lumps"] = [dict(l, depth_m=d["depth_m"], surface_point=d["surface_point"])
                             for l, d in zip(self.case["lumps"], self.depths)]
             out["score"] = self.score
+            out["feel"] = self.feel
         return out
+
+    def deepest(self) -> int:
+        return max(range(len(self.depths)), key=lambda k: self.depths[k]["depth_m"])
 
 
 def _prepare(demo, case: Dict[str, Any]):
@@ -106,6 +112,23 @@ async def _start(demo, client, make_case) -> None:
         return
     demo.trainer = TrainerSession(validate_case(case), depths)
     demo.everyone(demo.trainer.public())
+
+
+async def _feel(demo, s: TrainerSession) -> None:
+    """After reveal, in a worker thread: the force needed to feel the
+    deepest lump (static presses with and without the lumps, some seconds);
+    then every page gets the case again with ``feel``."""
+    with demo.sim.lock:
+        model, tip = demo.sim.model, float(demo.sim.params["tip_radius"])
+    k = s.deepest()
+    try:
+        plain = await asyncio.to_thread(model.with_inclusions, [])
+        result = await asyncio.to_thread(force_to_feel, model, plain, s.depths[k]["surface_point"], tip)
+    except Exception as exc:  # the score stands without it
+        result = dict(error=f"{type(exc).__name__}: {exc}")
+    if demo.trainer is s:
+        s.feel = dict(result, lump=k, lump_depth_m=s.depths[k]["depth_m"])
+        demo.everyone(s.public())
 
 
 async def end_case(demo) -> None:
@@ -150,8 +173,11 @@ async def handle_trainer(demo, client, msg: Dict[str, Any]) -> None:
         demo.everyone(s.public())
     elif kind == "reveal":
         s = _session(demo)
+        first = not s.revealed
         await asyncio.to_thread(s.reveal)
         demo.everyone(s.public())
+        if first:
+            demo.feel_task = asyncio.create_task(_feel(demo, s))
     elif kind == "score":
         client.send_text(_session(demo, revealed=True).public())
     elif kind == "case_save":
