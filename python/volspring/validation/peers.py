@@ -91,20 +91,22 @@ class Row:
 
 
 def _failure(engine: Engine, u: np.ndarray, size: float):
-    """("diverged" | "collapsed" | "", why): a state that is not finite (or
-    that MuJoCo reset) diverged; one that stays finite and within twice the
-    body's size but moved a node more than half of it collapsed (bounded:
-    a diverging step grows past any such bound within steps)."""
+    """("diverged" | "collapsed" | "", why). A state that is not finite, or
+    that MuJoCo reset, diverged; so did one in which a node moved farther
+    than free fall from rest, g t^2 / 2, plus the body's size (the elastic
+    energy a body of that size can release). One within that bound but with
+    a node moved more than half the body's size has collapsed (Bullet's
+    spring surfaces fall through their fixed base and hang there)."""
     if getattr(engine, "diverged", False):
         return "diverged", "not stable at dt = 1 ms: MuJoCo found a bad acceleration and reset the state"
     if not np.isfinite(u).all():
         return "diverged", "not stable at dt = 1 ms: the state is not finite"
     moved = float(np.abs(u).max())
-    if moved > 2.0 * size:
-        return "diverged", f"not stable at dt = 1 ms: a node moved {moved * 1e3:.0f} mm"
+    if moved > 0.5 * abs(GRAVITY[2]) * engine.time ** 2 + size:
+        return "diverged", f"not stable at dt = 1 ms: a node moved {moved * 1e3:.0f} mm, beyond free fall"
     if moved > 0.5 * size:
         return "collapsed", (f"does not hold its shape: a node moved {moved * 1e3:.0f} mm, more than half the "
-                             "body's size, and stayed bounded")
+                             "body's size, less than free fall")
     return "", ""
 
 
