@@ -50,8 +50,8 @@ const hook = {
   },
   // the nearest distance from the drawn fingertip's centre to a surface node, m (the tool must not sink in)
   toolClearance: () => {
-    if (!hook.toolCentre || !latestPositions) return null;
-    const [x, y, z] = hook.toolCentre, p = latestPositions;
+    if (!hook.toolCentre || !tissue) return null;
+    const [x, y, z] = hook.toolCentre, p = tissue.geometry.attributes.position.array; // the drawn frame
     let d = Infinity;
     for (let i = 0; i < p.length; i += 3) d = Math.min(d, Math.hypot(p[i] - x, p[i + 1] - y, p[i + 2] - z));
     return d;
@@ -821,7 +821,7 @@ function applyState(s) {
   if (settled('scheme', s.scheme)) $('c-scheme' + s.scheme).checked = true;
   if (settled('weights', s.weights)) $('c-weights').value = s.weights;
   if (settled('gravity', s.gravity)) $('c-gravity').checked = s.gravity;
-  if (settled('label', s.label) && (s.label === 'anatomical' || s.label === 'breast')) $('c-model').value = s.label;
+  if (settled('label', s.label)) $('c-model').value = s.label === 'anatomical' || s.label === 'breast' ? s.label : 'other';
 }
 
 async function upload() {

@@ -4,7 +4,7 @@
 import * as THREE from 'three';
 
 const $ = (id) => document.getElementById(id);
-const MARK_RADIUS = 0.0025; // m, drawn size of a mark
+const MARK_RADIUS = 0.003; // m, drawn size of a mark
 const MARK_PICK_PX = 14; // a click this close to a mark removes it
 
 export class Trainer {
@@ -23,12 +23,14 @@ export class Trainer {
     this.lumpMeshes = [];
     this.clockBase = null; // [performance.now() at the message, elapsed_s in it]
     this.markGeom = new THREE.SphereGeometry(MARK_RADIUS, 16, 12);
-    this.markMat = new THREE.MeshBasicMaterial({ color: 0x3fd0ff, depthTest: false });
-    this.hitMat = new THREE.MeshBasicMaterial({ color: 0x7fd67f, depthTest: false });
-    this.falseMat = new THREE.MeshBasicMaterial({ color: 0xff6b6b, depthTest: false });
-    this.lumpMat = new THREE.MeshStandardMaterial({ color: 0xd0403a, roughness: 0.5, transparent: true,
-      opacity: 0.85 });
-    this.skinDotMat = new THREE.MeshBasicMaterial({ color: 0xffd28a, depthTest: false });
+    // marks draw over everything (transparent, after the translucent skin of a revealed case);
+    // the lumps are opaque, so they draw first and the skin veils them
+    const over = (color) => new THREE.MeshBasicMaterial({ color, depthTest: false, transparent: true });
+    this.markMat = over(0x3fd0ff);
+    this.hitMat = over(0x7fd67f);
+    this.falseMat = over(0xff6b6b);
+    this.skinDotMat = over(0xffd28a);
+    this.lumpMat = new THREE.MeshStandardMaterial({ color: 0xd0403a, roughness: 0.5 });
     this.wire();
     setInterval(() => this.showStatus(), 1000);
   }
@@ -188,7 +190,7 @@ export class Trainer {
   }
 
   clear(list) {
-    for (const m of list) this.group.remove(m);
+    for (const m of list) m.removeFromParent();
     list.length = 0;
   }
 
@@ -211,8 +213,8 @@ export class Trainer {
       const r = Array.isArray(l.radius) ? l.radius : [l.radius, l.radius, l.radius];
       const lump = new THREE.Mesh(new THREE.SphereGeometry(1, 24, 16), this.lumpMat);
       lump.scale.set(r[0], r[1], r[2]);
+      this.scene.add(lump); // outside the marks' group: drawn with the opaque objects, before the skin
       lump.userData = { rest: l.center, vertex: this.nearestVertex(l.surface_point) };
-      this.group.add(lump);
       this.lumpMeshes.push(lump);
       const dot = new THREE.Mesh(this.markGeom, this.skinDotMat);
       dot.scale.setScalar(0.6);
