@@ -73,20 +73,40 @@ pub fn local_force(local: &LocalContact, device: Option<Vec3>) -> Vec3 {
         return local.force;
     }
     match local.centre {
-        Some(c0) if local.touching => {
-            // §16.1: the same contact nodes, the tool moved by c - c0.
-            let f = local.force - local.stiffness * (c - c0);
-            // Unilateral: once the tool has backed off past where the
-            // reaction vanishes, nothing pushes.
-            let n = local.force.try_normalize(1e-300).unwrap_or_else(Vec3::zeros);
-            if f.dot(&n) > 0.0 {
-                f
-            } else {
-                Vec3::zeros()
-            }
-        }
+        Some(c0) if local.touching => touching_force(local, c0, c),
         _ => first_touch(local, c),
     }
+}
+
+/// §16.1: the force at `c` with the contact the step solved at `c0`.
+/// Along the reaction's direction `n` the contact is Hertzian,
+/// `F_n = F_0 (1 + s/δ)^{3/2}` with `s = -(c - c0)·n` the further depth and
+/// `δ = 3 F_0 / (2 nᵀ K_tool n)`, which matches the step's force and
+/// stiffness and is exact for a sphere on an elastic body (the linear
+/// `F_0 + K s` under-reads a press and over-reads a release by the
+/// stiffening a deeper contact brings); across it the linear `K_tool`.
+/// Both parts derive from a potential: passive while the contact holds.
+fn touching_force(local: &LocalContact, c0: Vec3, c: Vec3) -> Vec3 {
+    let f0 = local.force.norm();
+    let Some(n) = local.force.try_normalize(1e-300) else { return Vec3::zeros() };
+    let dc = c - c0;
+    let k = local.stiffness;
+    let knn = n.dot(&(k * n));
+    let s = -dc.dot(&n);
+    let normal = if knn > 0.0 {
+        let delta = 1.5 * f0 / knn;
+        let ratio = 1.0 + s / delta;
+        if ratio <= 0.0 {
+            // Backed off past where the reaction vanishes: nothing pushes.
+            return Vec3::zeros();
+        }
+        f0 * ratio * ratio.sqrt()
+    } else {
+        f0
+    };
+    let across = dc - n * dc.dot(&n);
+    let tangential = -(k * across);
+    normal * n + (tangential - n * tangential.dot(&n))
 }
 
 /// §16.2: a first touch before the global step has seen it, from the
@@ -154,17 +174,42 @@ mod tests {
     }
 
     #[test]
-    fn at_the_solved_centre_the_force_is_the_global_one_and_it_grows_with_k_tool() {
+    fn at_the_solved_centre_the_force_and_stiffness_are_the_global_ones() {
         let k = Mat3::from_diagonal(&Vec3::new(10.0, 10.0, 100.0));
         let local = touching(k);
-        assert_eq!(local_force(&local, Some(Vec3::new(0.0, 0.0, 0.01))), Vec3::new(0.0, 0.0, 0.5));
-        // 1 mm deeper: 0.5 + 100 N/m * 1 mm = 0.6 N.
-        let f = local_force(&local, Some(Vec3::new(0.0, 0.0, 0.009)));
-        assert!((f - Vec3::new(0.0, 0.0, 0.6)).norm() < 1e-12, "{f:?}");
-        // Backed off 6 mm: the linear reaction would pull; nothing pushes.
-        assert_eq!(local_force(&local, Some(Vec3::new(0.0, 0.0, 0.016))), Vec3::zeros());
+        let c0 = Vec3::new(0.0, 0.0, 0.01);
+        assert_eq!(local_force(&local, Some(c0)), Vec3::new(0.0, 0.0, 0.5));
+        // The slope at the solved centre is -K_tool, by central differences.
+        let h = 1e-7;
+        for axis in 0..3 {
+            let e = Vec3::ith(axis, h);
+            let df = (local_force(&local, Some(c0 + e)) - local_force(&local, Some(c0 - e))) / (2.0 * h);
+            let want = -(k * Vec3::ith(axis, 1.0));
+            assert!((df - want).norm() < 1e-5 * k.norm(), "axis {axis}: {df:?} vs {want:?}");
+        }
         assert_eq!(local_force(&local, None), Vec3::zeros());
-        assert_eq!(local_force(&LocalContact { fault: true, ..local }, Some(Vec3::new(0.0, 0.0, 0.009))), Vec3::zeros());
+        assert_eq!(local_force(&LocalContact { fault: true, ..local }, Some(c0)), Vec3::zeros());
+    }
+
+    #[test]
+    fn a_hertzian_contact_is_followed_exactly_in_depth() {
+        // F = a δ^{3/2} solved at δ0 = 2 mm: the published force and
+        // stiffness are F0 = a δ0^{3/2}, K = (3/2) a δ0^{1/2} along z.
+        let (a, d0) = (500.0f64, 0.002f64);
+        let local = LocalContact {
+            centre: Some(Vec3::zeros()),
+            force: Vec3::new(0.0, 0.0, a * d0.powf(1.5)),
+            stiffness: Mat3::from_diagonal(&Vec3::new(5.0, 5.0, 1.5 * a * d0.sqrt())),
+            touching: true,
+            ..LocalContact::new(0.008, 4000.0)
+        };
+        for d in [0.0005, 0.001, 0.003, 0.004] {
+            let f = local_force(&local, Some(Vec3::new(0.0, 0.0, d0 - d)));
+            let want = a * d.powf(1.5);
+            assert!((f.z - want).abs() < 1e-12 * want.max(1e-12), "{d}: {} vs {want}", f.z);
+        }
+        // Off the surface (the tool backed out past δ0): nothing.
+        assert_eq!(local_force(&local, Some(Vec3::new(0.0, 0.0, d0 + 1e-4))), Vec3::zeros());
     }
 
     #[test]
