@@ -220,6 +220,9 @@ def cmd_simulate(args):
 
 
 def cmd_bench(args):
+    if getattr(args, "haptic", False):  # the multirate loop's rates (apps/bench_haptic.py)
+        from .bench_haptic import bench
+        return bench(quick=args.quick, as_json=args.json)
     if args.peers:  # MuJoCo and Bullet on the same scenes (validation/peers.py)
         from ..validation.peers import bench
         return bench(quick=args.quick, as_json=args.json)
@@ -451,6 +454,9 @@ def main(argv=None) -> int:
     q.add_argument("--peers", action="store_true",
                    help="time MuJoCo flex and Bullet soft bodies on the same scenes, dt and material, one thread "
                         "(pip install 'volspring[peers]'); --steps does not apply")
+    q.add_argument("--haptic", action="store_true",
+                   help="the multirate loop: haptic rate and p99, the body's step rate, on the breast, cubes and "
+                        "a 40,962-node sphere (a 4 mm press each)")
     q.set_defaults(func=cmd_bench)
     q = sub.add_parser("press", help="static indentation by a rigid sphere (the fingertip tool)")
     q.add_argument("--shape", default="breast", help="breast | cube | sphere | block (0.2 x 0.2 x 0.1 m)")
