@@ -109,6 +109,24 @@ def _check_lumps(V, F, lumps, surfaces, lump_scale=1.0):
 def tet_mesh_with_lumps(vertices, faces, lumps: Sequence[Lump], h_max: float,
                         zones: Sequence[FineZone] = (), grading: float = 0.5,
                         lump_scale: float = 1.0, optimize: bool = True):
+    """See :func:`_tet_mesh_with_lumps`. gmsh now and then leaves a flat
+    tetrahedron on a flat patch of the kept surface (its four nodes on the
+    surface, zero volume: a singular element); the mesh is then made again
+    with the interior sizes 3% smaller, which moves the interior nodes."""
+    for attempt in range(4):
+        P, T, region = _tet_mesh_with_lumps(vertices, faces, lumps, h_max * 0.97 ** attempt, zones,
+                                            grading * 0.97 ** attempt, lump_scale, optimize)
+        d = P[T]
+        vol = np.einsum("ij,ij->i", d[:, 1] - d[:, 0], np.cross(d[:, 2] - d[:, 0], d[:, 3] - d[:, 0])) / 6
+        edge = np.linalg.norm(d[:, 1] - d[:, 0], axis=1)
+        if np.all(vol > 1e-6 * edge ** 3):
+            return P, T, region
+    raise RuntimeError("gmsh keeps leaving flat tetrahedra on the surface; change the mesh sizes")
+
+
+def _tet_mesh_with_lumps(vertices, faces, lumps: Sequence[Lump], h_max: float,
+                         zones: Sequence[FineZone] = (), grading: float = 0.5,
+                         lump_scale: float = 1.0, optimize: bool = True):
     """Tetrahedra filling the closed surface, conforming to every lump.
 
     Returns ``points`` (N,3) (the first len(vertices) are the surface's,

@@ -547,6 +547,15 @@ def run(out, quick: bool = False, progress: bool = True, only=None) -> dict:
         results["fidelity"] = {"goals": fidelity._jsonable(fid["goals"]), "files": fidelity.write(fid, out)}
         results["timings_s"]["fidelity"] = time.perf_counter() - t0
     # --- end of the fidelity report
+    # --- hidden stiff lumps (issue 10, validation/lumps.py): writes
+    # DIR/lumps.md, lumps.json and lumps.png; its goals go here too
+    if only is None or "lumps" in only:
+        from . import lumps
+        t0 = time.perf_counter()
+        lr = lumps.run(quick=quick, progress=progress)
+        results["lumps"] = {"goals": lumps._jsonable(lr["goals"]), "files": lumps.write(lr, out)}
+        results["timings_s"]["lumps"] = time.perf_counter() - t0
+    # --- end of the lumps report
     results["plots"] = {k: Path(v).name for k, v in plots.items()}
     results["total_s"] = time.perf_counter() - t_all
     (out / "results.json").write_text(json.dumps(results, indent=1))
