@@ -7,7 +7,6 @@ $VOLSPRING_SCREENSHOT_DIR/viewer/ (``make screenshots`` sets docs/).
 Skipped, with the reason, when /usr/bin/chromium or Playwright is missing."""
 import json
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -131,6 +130,7 @@ def test_trainer_flow_end_to_end(browser, srv, tmp_path):
             elif isinstance(x, list):
                 for v in x:
                     collect(v)
+
         for text in page.received:
             collect(json.loads(text))
         assert not keys & {"lumps", "center", "surface_point", "depth_m"}, keys

@@ -82,7 +82,8 @@ class TrainerSession:
 
 
 def _prepare(demo, case: Dict[str, Any]):
-    """(model-change build function, depths) for a validated case; runs in a worker thread."""
+    """(the case in normal form, its lumps' depths, the model-change build
+    function); runs in a worker thread."""
     case = validate_case(case, geometry=True)
     depths = lump_depths(case)
     sim = demo.sim
@@ -94,9 +95,9 @@ def _prepare(demo, case: Dict[str, Any]):
         if p[k] != v:
             changes[k] = v
     if label == SHAPE_LABEL[case["shape"]]:
-        return (lambda: sim.build(**changes)), depths
+        return case, depths, (lambda: sim.build(**changes))
     mesh, fixed = shape_mesh(case["shape"])
-    return (lambda: sim.build(mesh, fixed, SHAPE_LABEL[case["shape"]], **changes)), depths
+    return case, depths, (lambda: sim.build(mesh, fixed, SHAPE_LABEL[case["shape"]], **changes))
 
 
 async def _start(demo, client, make_case) -> None:
@@ -104,13 +105,13 @@ async def _start(demo, client, make_case) -> None:
     demo.everyone(dict(type="building", active=True, what="case"))
     try:
         case = await asyncio.to_thread(make_case)
-        build, depths = await asyncio.to_thread(_prepare, demo, case)
+        case, depths, build = await asyncio.to_thread(_prepare, demo, case)
         await demo.change_model(build)
     except Exception as exc:
         demo.everyone(dict(type="building", active=False))
         client.send_text(dict(type="error", message=f"the case could not be started: {exc}"))
         return
-    demo.trainer = TrainerSession(validate_case(case), depths)
+    demo.trainer = TrainerSession(case, depths)
     demo.everyone(demo.trainer.public())
 
 
