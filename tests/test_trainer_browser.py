@@ -172,13 +172,19 @@ def test_trainer_flow_end_to_end(browser, srv, tmp_path):
 def test_rebuilding_state_and_reset_to_defaults(browser, srv):
     page = open_page(browser, srv.url)
     try:
-        for E in (6000, 9000, 4500):  # a rebuild can end before a screenshot: try again, at most thrice
+        picture = SHOTS / "viewer-rebuilding.png"
+        picture.unlink(missing_ok=True)
+        # a rebuild can end before a screenshot is taken: the picture is kept only
+        # if the page was rebuilding before and after it; try again, at most 5 times
+        for E in (6000, 9000, 4500, 7000, 5000):
             page.evaluate("""(E) => { volspring.buildingSeen = null; const el = document.getElementById('c-E');
                 el.value = Math.log10(E); el.dispatchEvent(new Event('input'));
                 el.dispatchEvent(new Event('change')); }""", E)
             page.wait_for_function("volspring.buildingSeen", timeout=20000)
             if page.evaluate("volspring.building"):
                 shot(page, "viewer-rebuilding")
+                if not page.evaluate("volspring.building"):
+                    picture.unlink()
             seen = hook(page, "volspring.buildingSeen")
             assert "Rebuilding" in seen["banner"] and seen["eDisabled"], seen
             # while it rebuilds the slider keeps what was asked (on its 0.01-decade
@@ -187,7 +193,7 @@ def test_rebuilding_state_and_reset_to_defaults(browser, srv):
             assert abs(asked - E) / E < 0.012, seen
             page.wait_for_function(f"!volspring.building && volspring.state.E === {asked}", timeout=120000)
             assert page.inner_text("#o-E") == str(asked) and page.is_enabled("#c-E")
-            if (SHOTS / "viewer-rebuilding.png").is_file():
+            if picture.is_file():
                 break
         page.keyboard.press("Shift+R")  # reset every parameter to its default
         page.wait_for_function("!volspring.building && volspring.state.E === 3000", timeout=120000)
