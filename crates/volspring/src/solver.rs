@@ -264,6 +264,10 @@ pub fn step_implicit(model: &Model, state: &mut State, dt: f64, settings: &Impli
             state.positions[d / 3][d % 3] = state.scratch.x_prev[d / 3][d % 3];
         }
     }
+    // A linear model's matrix is the same at every position (§13.3): its
+    // exact Newton matrix is the frozen one, factored once per step size
+    // (refactoring it each iteration cost the solid 650x for nothing).
+    let matrix = if model.is_linear() { MatrixUpdate::Frozen } else { settings.matrix };
     let mut iterations = 0;
     for _ in 0..settings.max_iterations.max(1) {
         iterations += 1;
@@ -285,17 +289,17 @@ pub fn step_implicit(model: &Model, state: &mut State, dt: f64, settings: &Impli
             }
             motion = motion.max((state.positions[i] - sc.x_prev[i]).amax());
         }
-        let need_factor = match settings.matrix {
+        let need_factor = match matrix {
             MatrixUpdate::EveryIteration => true,
             MatrixUpdate::Frozen => !(sc.frozen_valid && sc.frozen_dt == h),
         };
         if need_factor {
-            let at_rest = settings.matrix == MatrixUpdate::Frozen;
+            let at_rest = matrix == MatrixUpdate::Frozen;
             factor_system(model, state, at_rest, 1.0 / (h * h), 1.0 / h, settings.linear)?;
             state.scratch.frozen_valid = at_rest;
             state.scratch.frozen_dt = h;
         }
-        solve_with_bulk(model, state, settings.linear, settings.matrix == MatrixUpdate::Frozen)?;
+        solve_with_bulk(model, state, settings.linear, matrix == MatrixUpdate::Frozen)?;
         apply_contact(model, state, settings.linear)?;
         let mut update = 0.0f64;
         let mut finite = true;
@@ -312,7 +316,9 @@ pub fn step_implicit(model: &Model, state: &mut State, dt: f64, settings: &Impli
                 state.time
             )));
         }
-        if update <= settings.tolerance * motion.max(1e-300) {
+        // A linear model without a tool is solved exactly by its first
+        // Newton update: a second would only confirm it (§13.3).
+        if update <= settings.tolerance * motion.max(1e-300) || (model.is_linear() && state.contact.tool.is_none()) {
             break;
         }
     }

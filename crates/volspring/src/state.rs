@@ -181,6 +181,12 @@ impl State {
         self.scratch.bulk_refreshes
     }
 
+    /// Changes of the solved system so far (factorisations and rank-one
+    /// refreshes, §8.3).
+    pub fn system_generation(&self) -> u64 {
+        self.scratch.system_generation
+    }
+
     /// Column solves the contact has needed so far (§14): one per node
     /// that touches the tool, per factorisation.
     pub fn contact_solves(&self) -> u64 {

@@ -181,3 +181,32 @@ fn a_held_tool_settles_to_the_static_press_in_the_realtime_setting() {
     let (fs, fd) = (stat.contact.force, dynamic.contact.force);
     assert!((fs - fd).norm() < 0.01 * fs.norm(), "static {fs:?} vs settled {fd:?}");
 }
+
+#[test]
+fn the_exact_newton_step_of_a_linear_solid_is_factored_once() {
+    // Regression: the default exact Newton refactored the solid's constant
+    // matrix every iteration (1.07 s a step on a 1,194-node dome against
+    // 1.6 ms frozen). Its matrix is the frozen one: the same steps, one
+    // factorisation.
+    let h = 0.1;
+    let model = solid_box([h, h, h], [4, 4, 4], 3000.0, 0.45, |p| [(p.z + h / 2.0).abs() < 1e-12; 3]);
+    let mut load = top_pressure(&model, 50.0);
+    load.iter_mut().for_each(|f| f.x += 0.3 * f.z);
+    let run = |settings: &ImplicitSettings| {
+        let mut state = State::new(&model).unwrap();
+        state.external_force.copy_from_slice(&load);
+        for _ in 0..5 {
+            step_implicit(&model, &mut state, 0.01, settings).unwrap();
+        }
+        state
+    };
+    let exact = run(&ImplicitSettings::default());
+    let frozen = run(&ImplicitSettings { max_iterations: 1, matrix: volspring::solver::MatrixUpdate::Frozen, ..Default::default() });
+    let scale = frozen.positions.iter().zip(model.rest_positions()).map(|(x, x0)| (x - x0).amax()).fold(0.0, f64::max);
+    assert!(scale > 1e-5);
+    for (a, b) in exact.positions.iter().zip(&frozen.positions) {
+        assert!((a - b).amax() <= 1e-9 * scale, "{a:?} vs {b:?}");
+    }
+    assert_eq!(exact.system_generation(), frozen.system_generation());
+    assert_eq!(frozen.system_generation(), 1, "one factorisation for five steps");
+}
