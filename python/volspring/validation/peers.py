@@ -142,6 +142,8 @@ def _measure(engine: Engine, scene: Scene, repeats: int, settle_time: float, bud
                 row.sag_mm = float(np.mean(sags))
         else:
             row.note = f"sag not read: {per_step:.1f} s a step"
+        if per_step > 1.0:
+            repeats = min(repeats, 3)  # seconds a step: three batches of one
         row.cpu_per_step, row.wall_per_step = time_steps(engine.step, repeats=repeats)
         if not row.failure:
             failure, note = _failure(engine, engine.surface_displacement(), scene.size)
@@ -166,9 +168,9 @@ def engines_for(scene: Scene, include_default: bool = True):
 
 
 def static_sag_mm(scene: Scene) -> float:
-    """The sag of the top at static equilibrium under gravity, volspring's
-    solid (within 0.3% of the FEM's self-weight sag, docs/validation/fidelity.md):
-    what the dynamic sags of the rows settle towards if their models agree."""
+    """The sag of the top at static equilibrium under gravity (mm),
+    volspring's solid (the model docs/validation/fidelity.md checks against
+    a P2 FEM): what the rows' sags settle towards if their models agree."""
     e = Volspring(scene, "solid", "real-time")
     u = e.model.solve_static(np.zeros((e.model.n_nodes, 3)))  # gravity is the model's
     return float(-u[scene.top, 2].mean() * 1e3)
@@ -188,10 +190,7 @@ def run(cases=(("cube", 10), ("cube", 20), ("breast", None)), repeats: int = 5, 
             engine = make()
             if progress:
                 progress(f"{scene.name}: {engine.label}")
-            # volspring's exact Newton factors at every iteration: seconds per
-            # step on the solid, so fewer repeats there.
-            slow = isinstance(engine, Volspring) and "default" in engine.label and "solid" in engine.label
-            rows.append(_measure(engine, scene, 3 if slow else repeats, settle_time))
+            rows.append(_measure(engine, scene, repeats, settle_time))
             if isinstance(engine, (Bullet, MujocoFlex)):
                 engine.close()
     return {"dt_s": DT, "material": dict(MATERIAL), "gravity": list(GRAVITY), "settle_time_s": settle_time,
