@@ -2,6 +2,10 @@
 
 use crate::error::{Error, Result};
 
+/// The stiffest material accepted, Pa: five times diamond. Beyond it the
+/// derived moduli of a nearly incompressible ν overflow to infinity.
+pub const MAX_YOUNGS_MODULUS: f64 = 5e12;
+
 /// A homogeneous, linear-elastic soft material and the object's mass.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Material {
@@ -30,9 +34,10 @@ impl Material {
 
     pub fn validate(&self) -> Result<()> {
         let Material { youngs_modulus: e, poisson_ratio: nu, mass, skin_stiffness: s } = *self;
-        if !(e.is_finite() && e > 0.0) {
+        if !(e.is_finite() && e > 0.0 && e <= MAX_YOUNGS_MODULUS) {
             return Err(Error::Material(format!(
-                "Young's modulus E = {e} Pa must be a positive finite number (soft tissue: 1e3-3e4 Pa)"
+                "Young's modulus E = {e} Pa must be positive and at most {MAX_YOUNGS_MODULUS:e} Pa \
+                 (soft tissue: 1e3-3e4 Pa; steel 2e11 Pa)"
             )));
         }
         if !nu.is_finite() || nu <= -1.0 || nu >= 0.5 {

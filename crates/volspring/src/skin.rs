@@ -28,8 +28,11 @@ impl Skin {
         if !(t.is_finite() && t > 0.0) {
             return Err(Error::Material(format!("skin thickness = {t} m must be positive and finite (skin: 1.5e-3-2e-3 m)")));
         }
-        if !(e.is_finite() && e > 0.0) {
-            return Err(Error::Material(format!("skin Young's modulus = {e} Pa must be positive and finite (skin: ~5.6e4 Pa)")));
+        if !(e.is_finite() && e > 0.0 && e <= crate::material::MAX_YOUNGS_MODULUS) {
+            return Err(Error::Material(format!(
+                "skin Young's modulus = {e} Pa must be positive and at most {:e} Pa (skin: ~5.6e4 Pa)",
+                crate::material::MAX_YOUNGS_MODULUS
+            )));
         }
         if !nu.is_finite() || nu <= -1.0 || nu >= 0.5 {
             return Err(Error::Material(format!("skin Poisson's ratio = {nu} must lie in (-1, 0.5)")));
