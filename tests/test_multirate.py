@@ -122,3 +122,37 @@ def test_the_haptic_rate_is_checked_and_single_rate_is_available(dome):
         assert not rt.multirate
         time.sleep(0.2)
         assert rt.stats()["haptic_ticks"] == 0
+
+
+def test_pause_holds_the_body_and_step_once_steps_it_once(dome):
+    model, x0, _, _ = dome
+    with vs.Realtime(model) as rt:
+        rt.set_device(tuple(x0 + [0.0, 0.0, R - 0.003]))
+        time.sleep(0.5)
+        rt.pause()
+        time.sleep(0.3)  # the step under way finishes
+        held, x = rt.stats()["steps"], rt.positions().copy()
+        time.sleep(0.5)
+        assert rt.stats()["paused"] and rt.stats()["steps"] == held
+        assert np.array_equal(rt.positions(), x)
+        # Held, the hand still feels the frozen contact.
+        assert rt.feedback_force()[2] > 0.0
+        rt.step_once()
+        deadline = time.time() + 5.0
+        while rt.stats()["steps"] == held and time.time() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert rt.stats()["steps"] == held + 1
+        rt.resume()
+        deadline = time.time() + 10.0
+        while rt.stats()["steps"] <= held + 3 and time.time() < deadline:
+            time.sleep(0.05)
+        assert not rt.stats()["paused"] and rt.stats()["steps"] > held + 3
+
+
+def test_the_server_parses_pause_and_step():
+    from volspring.apps.server.protocol import BadMessage, parse_message
+    assert parse_message('{"type": "pause", "on": true}') == {"type": "pause", "on": True}
+    assert parse_message('{"type": "step"}') == {"type": "step"}
+    with pytest.raises(BadMessage, match="'pause' needs 'on'"):
+        parse_message('{"type": "pause", "on": 1}')

@@ -208,15 +208,19 @@ def test_pause_step_help_and_the_keyboard(browser, srv):
     try:
         page.focus("canvas")
         page.keyboard.press("Space")
-        page.wait_for_function("volspring.paused")
-        n = page.evaluate("volspring.framesApplied")
-        wait_frames(page, 5)
-        assert page.evaluate("volspring.framesApplied") == n  # frames arrive, the view holds
+        # Pause holds the body on the server: its step count stops.
+        page.wait_for_function("volspring.state && volspring.state.stats && volspring.state.stats.paused === true",
+                               timeout=20000)
+        page.wait_for_timeout(1200)  # a state sent before the pause took effect may still arrive
+        held = page.evaluate("volspring.state.stats.steps")
+        page.wait_for_timeout(2500)  # two or three more states, about one a second
+        assert page.evaluate("volspring.state.stats.steps") == held
+        assert "Paused" in page.inner_text("#banner")
         page.keyboard.press(".")
-        page.wait_for_function(f"volspring.framesApplied === {n + 1}", timeout=10000)
-        assert "paused" in page.inner_text("#banner")
+        page.wait_for_function(f"volspring.state.stats.steps === {held + 1}", timeout=20000)
         page.keyboard.press("Space")
-        page.wait_for_function(f"volspring.framesApplied > {n + 3}", timeout=20000)
+        page.wait_for_function(f"volspring.state.stats.steps > {held + 3}", timeout=20000)
+        assert page.evaluate("volspring.paused") is False
         # the camera stays above the chest wall, however far it is orbited down
         page.focus("canvas")
         for _ in range(40):

@@ -322,7 +322,7 @@ function updateBanner() {
   } else if (hook.connected && lastFrameT && performance.now() - lastFrameT > STALE_FRAMES_S * 1000) {
     text = `No frame for ${((performance.now() - lastFrameT) / 1000).toFixed(0)} s: the server is busy.`;
   } else if (hook.paused) {
-    text = 'View paused (Space resumes, . steps one frame). The engine keeps running.';
+    text = 'Paused: the body holds still (Space resumes, . steps it once). The fingertip still feels it.';
   }
   b.hidden = !text;
   b.textContent = text;
@@ -374,11 +374,9 @@ function onFrame(buf) {
   lastFrameT = performance.now();
   hook.framesReceived += 1;
   streamCount += 1;
-  if (hook.paused) { pendingFrame = { counter, flags, buf }; return; }
   takeFrame(counter, flags, buf);
 }
 
-let pendingFrame = null;
 function takeFrame(counter, flags, buf) {
   const f = new Float32Array(buf, 16, 12);
   hook.frameCounter = counter;
@@ -741,20 +739,22 @@ $('c-help').addEventListener('click', toggleHelp);
 $('help-close').addEventListener('click', toggleHelp);
 
 // ---------------------------------------------------------------- pause / step
-function togglePause() {
-  hook.paused = !hook.paused;
-  $('c-pause').setAttribute('aria-pressed', String(hook.paused));
-  $('c-pause').textContent = hook.paused ? 'Resume view' : 'Pause view';
-  $('c-step').disabled = !hook.paused;
-  if (!hook.paused && pendingFrame) { const f = pendingFrame; pendingFrame = null; takeFrame(f.counter, f.flags, f.buf); }
+function showPaused(on) {
+  hook.paused = on;
+  $('c-pause').setAttribute('aria-pressed', String(on));
+  $('c-pause').textContent = on ? 'Resume' : 'Pause';
+  $('c-step').disabled = !on;
   updateBanner();
 }
 
+// Pause holds the body on the server (the engine stops stepping it); Step
+// advances it once. Every page sees the same body, so the state says.
+function togglePause() {
+  if (send({ type: 'pause', on: !hook.paused })) showPaused(!hook.paused);
+}
+
 function stepFrame() {
-  if (!hook.paused || !pendingFrame) return;
-  const f = pendingFrame;
-  pendingFrame = null;
-  takeFrame(f.counter, f.flags, f.buf);
+  if (hook.paused) send({ type: 'step' });
 }
 $('c-pause').addEventListener('click', togglePause);
 $('c-step').addEventListener('click', stepFrame);
@@ -810,6 +810,7 @@ $('c-upload').addEventListener('click', upload);
 function applyState(s) {
   hook.state = s;
   $('h-model').textContent = s.label;
+  if (s.stats && typeof s.stats.paused === 'boolean' && s.stats.paused !== hook.paused) showPaused(s.stats.paused);
   if (hook.building) return; // the controls keep what was asked until the new model answers
   const set = (key, el, v, show) => { if (settled(key, s[key]) && el !== moving) el.value = v; show(); };
   set('E', E, Math.log10(s.E).toFixed(2), showE);

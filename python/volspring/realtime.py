@@ -24,6 +24,9 @@ class Realtime(_core.CoreRealtime):
     is that force, model_force() the step's own. haptic_rate_hz=None runs
     single-rate (the device force is the step's).
 
+    pause() holds the body where it is (stats()["paused"]), step_once()
+    advances it by one step while paused, resume() lets it run.
+
     rate_hz must lie in [1, 20000] Hz. set_device(position) moves the tool
     (m); release() lifts it; positions(), feedback_force() (N),
     contact_point(), stats() read the newest step without blocking; stop()

@@ -923,6 +923,21 @@ impl PyRealtime {
         }
         self.send_with(|i| i.radius = radius)
     }
+    /// Holds the body where it is (no steps) until resume(); the device
+    /// force keeps coming from the frozen contact (docs/model.md §16).
+    fn pause(&mut self) -> PyResult<()> {
+        self.rt()?.set_paused(true);
+        Ok(())
+    }
+    fn resume(&mut self) -> PyResult<()> {
+        self.rt()?.set_paused(false);
+        Ok(())
+    }
+    /// While paused, one step of the body (running: nothing).
+    fn step_once(&mut self) -> PyResult<()> {
+        self.rt()?.step_once();
+        Ok(())
+    }
     /// Back to rest with the probe lifted, once (the loop keeps running);
     /// leaves a fault (docs/model.md §10.2).
     fn reset(&mut self) -> PyResult<()> {
@@ -1012,6 +1027,7 @@ impl PyRealtime {
         d.set_item("haptic_p99_us", s.haptic_p99_us)?;
         d.set_item("haptic_compute_p99_us", s.haptic_compute_p99_us)?;
         d.set_item("haptic_ticks", s.haptic_ticks)?;
+        d.set_item("paused", f.paused)?;
         Ok(d)
     }
     /// The loop thread is alive and stepping: False after stop() and while

@@ -55,6 +55,12 @@ pub struct DeviceInput {
     /// Sequence number of the last reset asked for: the loop resets once
     /// each time it grows (`Realtime::reset`), never for an older number.
     pub reset_generation: u64,
+    /// The body is held where it is (no steps; the haptic loop keeps
+    /// rendering the frozen contact, §16).
+    pub paused: bool,
+    /// Sequence number of the last single step asked for while paused:
+    /// one step each time it grows (`Realtime::step_once`).
+    pub step_generation: u64,
 }
 
 impl DeviceInput {
@@ -133,6 +139,8 @@ pub struct Frame {
     pub status: LoopStatus,
     /// What the loop halted on, while `status` is `Fault`.
     pub error: Option<String>,
+    /// The body is held (`Realtime::set_paused`).
+    pub paused: bool,
     /// Which fault or recovery `error` was copied for: each buffer slot
     /// copies the message once per change, not every step (a step
     /// allocates nothing).
@@ -271,6 +279,7 @@ impl Realtime {
             stats: LoopStats::default(),
             status: LoopStatus::Running,
             error: None,
+            paused: false,
             fault_seq: 0,
         };
         let input0 = DeviceInput {
@@ -279,6 +288,8 @@ impl Realtime {
             radius: config.radius,
             locality: crate::interaction::DEFAULT_LOCALITY,
             reset_generation: 0,
+            paused: false,
+            step_generation: 0,
         };
         let (input, input_rx) = triple_buffer(&input0);
         let (frame_tx, output) = triple_buffer(&frame0);
@@ -318,9 +329,25 @@ impl Realtime {
     /// an older copy cannot ask for a reset again.
     pub fn send(&mut self, input: DeviceInput) -> Result<()> {
         input.validate()?;
-        self.current = DeviceInput { reset_generation: self.current.reset_generation.max(input.reset_generation), ..input };
+        self.current = DeviceInput {
+            reset_generation: self.current.reset_generation.max(input.reset_generation),
+            step_generation: self.current.step_generation.max(input.step_generation),
+            ..input
+        };
         self.input.write(self.current);
         Ok(())
+    }
+
+    /// Holds the body (no steps) or lets it run again.
+    pub fn set_paused(&mut self, paused: bool) {
+        self.current.paused = paused;
+        self.input.write(self.current);
+    }
+
+    /// While paused, advances the body by one step (a no-op running).
+    pub fn step_once(&mut self) {
+        self.current.step_generation += 1;
+        self.input.write(self.current);
     }
 
     /// Asks for one reset to rest with the probe lifted; the loop keeps
@@ -610,6 +637,7 @@ fn run(
     let mut device_force = Vec3::zeros();
     let mut stats = LoopStats::default();
     let mut reset_seen = 0u64;
+    let mut step_seen = 0u64;
     let mut window_start = Instant::now();
     let mut window_steps = 0u64;
     let mut next = Instant::now() + period;
@@ -627,7 +655,10 @@ fn run(
                 halted.store(false, Ordering::Release);
             }
         }
-        if error.is_none() {
+        // Paused: step only when a single step is asked for (once each).
+        let hold = inp.paused && inp.step_generation <= step_seen;
+        step_seen = step_seen.max(inp.step_generation);
+        if error.is_none() && !hold {
             // A panic in a step is a fault too: the loop must outlive it.
             let outcome = catch_unwind(AssertUnwindSafe(|| tick.step(&inp)))
                 .unwrap_or_else(|p| Err(format!("internal error (please report): {}", panic_text(&*p))));
@@ -654,16 +685,18 @@ fn run(
             }
         }
         let elapsed = t0.elapsed().as_secs_f64();
-        durations[stats.steps as usize % WINDOW] = elapsed;
-        filled = (filled + 1).min(WINDOW);
-        stats.steps += 1;
-        window_steps += 1;
-        window_cost += elapsed;
-        if elapsed > dt {
-            stats.overruns += 1;
+        if !hold {
+            durations[stats.steps as usize % WINDOW] = elapsed;
+            filled = (filled + 1).min(WINDOW);
+            stats.steps += 1;
+            window_steps += 1;
+            window_cost += elapsed;
+            if elapsed > dt {
+                stats.overruns += 1;
+            }
         }
         // Every 100 steps, or every half second when steps are slow (§10).
-        if stats.steps % 100 == 0 || window_start.elapsed().as_secs_f64() >= 0.5 {
+        if filled > 0 && ((!hold && stats.steps % 100 == 0) || window_start.elapsed().as_secs_f64() >= 0.5) {
             sorted[..filled].copy_from_slice(&durations[..filled]);
             sorted[..filled].sort_unstable_by(f64::total_cmp);
             stats.step_median_us = percentile(&sorted[..filled], 0.5) * 1e6;
@@ -673,7 +706,8 @@ fn run(
             if w >= 0.5 {
                 stats.rate_hz = window_steps as f64 / w;
                 // §10: keep simulated time with wall time as the cost moves.
-                let next_dt = adapt_period(dt0, dt, window_cost / window_steps.max(1) as f64);
+                // (Paused, nothing was stepped: nothing to adapt to.)
+                let next_dt = if window_steps > 0 { adapt_period(dt0, dt, window_cost / window_steps as f64) } else { dt };
                 if next_dt != dt {
                     dt = next_dt;
                     tick.dt = dt;
@@ -699,6 +733,7 @@ fn run(
             frame.volume_deviation = state.volume / model.rest_volume - 1.0;
             frame.stats = stats;
             frame.status = if error.is_some() { LoopStatus::Fault } else { LoopStatus::Running };
+            frame.paused = inp.paused;
             if frame.fault_seq != fault_seq {
                 frame.error = error.clone();
                 frame.fault_seq = fault_seq;

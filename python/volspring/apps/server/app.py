@@ -412,6 +412,11 @@ class _Demo:
             await self.switch_model(client, msg["name"])
         elif kind in TRAINER_MESSAGES:
             await handle_trainer(self, client, msg)
+        elif kind == "pause":
+            sim.pause(msg["on"])
+            self.everyone(sim.state())
+        elif kind == "step":
+            sim.step_once()
         elif kind == "weights":
             sim.set_weights(msg["mode"])
             self.everyone(sim.state())

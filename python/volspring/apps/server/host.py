@@ -189,6 +189,17 @@ class SimulationHost:
                 self.rt = None
 
     # -- live settings
+    def pause(self, on: bool):
+        """Hold the body (or let it run); a rebuilt loop starts running."""
+        with self.lock:
+            if self.rt is not None:
+                self.rt.pause() if on else self.rt.resume()
+
+    def step_once(self):
+        with self.lock:
+            if self.rt is not None:
+                self.rt.step_once()
+
     def set_weights(self, mode):
         with self.lock:
             self.rt.set_weights_mode(mode)
@@ -238,7 +249,9 @@ class SimulationHost:
         with self.lock:
             if self.rt is None:
                 return {}
-            return {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
+            # (bool is an int: kept as it is, "paused" is true or false)
+            return {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)
+                        else v)
                     for k, v in dict(self.rt.stats()).items()}
 
     def state(self) -> Dict[str, Any]:

@@ -19,6 +19,8 @@ Client -> server messages (JSON objects, at most :data:`MAX_MESSAGE_BYTES`)::
     {"type": "reset"} rebuilds with the server's starting parameters (and ends a trainer case)
     {"type": "tip_radius", "r": ..}   (the fingertip sphere's radius, m)
     {"type": "model", "name": "anatomical" | "breast"}   (the anatomical breast or the plain dome)
+    {"type": "pause", "on": true | false}   (hold the body; the device force keeps rendering)
+    {"type": "step"}   (one step of the body while paused)
 
 The palpation trainer (:mod:`volspring.apps.trainer`; the lumps stay on the
 server until "reveal")::
@@ -65,7 +67,7 @@ MAX_PROBE_DISTANCE = 10.0
 TRAINER_MESSAGES = ("case_new", "case_load", "mark", "unmark", "reveal", "score", "case_save", "case_end")
 #: Every message type a client may send.
 MESSAGE_TYPES = ("probe", "release", "material", "scheme", "weights", "radius", "gravity",
-                 "reset", "ping", "ack", "tip_radius", "model") + TRAINER_MESSAGES
+                 "reset", "ping", "ack", "tip_radius", "model", "pause", "step") + TRAINER_MESSAGES
 #: Largest seed a page may ask for.
 MAX_SEED = 2**31 - 1
 _STATS = ("rate_hz", "step_median_us", "step_p99_us", "volume_deviation_percent", "time", "overruns")
@@ -160,11 +162,16 @@ def _material(msg):
     return dict(type="material", **out)
 
 
-def _gravity(msg):
-    on = msg.get("on")
-    if not isinstance(on, bool):
-        raise BadMessage("'gravity' needs 'on': true or false")
-    return dict(type="gravity", on=on)
+def _switch(kind):
+    def parse(msg):
+        on = msg.get("on")
+        if not isinstance(on, bool):
+            raise BadMessage(f"'{kind}' needs 'on': true or false")
+        return dict(type=kind, on=on)
+    return parse
+
+
+_gravity = _switch("gravity")
 
 
 def _integer(msg, key, lo, hi, required=True):
@@ -212,6 +219,7 @@ _PARSERS = {
     "weights": lambda m: dict(type="weights", mode=_choice(m, "mode", ("uniform", "runtime"), "'weights' mode")),
     "radius": lambda m: dict(type="radius", r=_number(m, "r", *LIMITS["radius"])),
     "gravity": _gravity,
+    "pause": _switch("pause"),
     "tip_radius": lambda m: dict(type="tip_radius", r=_number(m, "r", *LIMITS["tip_radius"])),
     "model": lambda m: dict(type="model", name=_choice(m, "name", ("anatomical", "breast"), "'model' name")),
     "case_new": _case_new,
@@ -237,7 +245,7 @@ def parse_message(text: str) -> Dict[str, Any]:
     kind = msg.get("type")
     if not isinstance(kind, str):
         raise BadMessage("a message needs a string field 'type'")
-    if kind in ("release", "reset", "ping", "ack", "reveal", "score", "case_save", "case_end"):
+    if kind in ("release", "reset", "ping", "ack", "reveal", "score", "case_save", "case_end", "step"):
         return dict(type=kind)
     if kind in _PARSERS:
         return _PARSERS[kind](msg)
