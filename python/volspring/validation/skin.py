@@ -199,6 +199,42 @@ def hinge_energy_factor(V: np.ndarray, F: np.ndarray, width: float, z_top: float
     return float(energy / (2 * np.pi / width ** 2))
 
 
+def cotan_energy_factor(V: np.ndarray, F: np.ndarray, width: float, z_top: float = AT[2]) -> float:
+    """As :func:`hinge_energy_factor`, for the quadratic bending energy
+    ½ D Σ_i (L w)_i² / A_i with L the cotangent Laplacian and A_i a third
+    of the area around vertex i (the vertices off the top face's rim): the
+    discretisation the hinges could be replaced by, measured on the same
+    surface."""
+    import scipy.sparse as sp
+    top = np.abs(V[F][:, :, 2] - z_top).max(axis=1) < 1e-9
+    T = F[top]
+    X = np.column_stack([V[:, 0], V[:, 1], np.zeros(len(V))])
+    n = len(V)
+    rows, cols, vals = [], [], []
+    area = np.zeros(n)
+    for k in range(3):
+        i, j, o = T[:, k], T[:, (k + 1) % 3], T[:, (k + 2) % 3]
+        a, b = X[i] - X[o], X[j] - X[o]
+        cot = np.einsum("ij,ij->i", a, b) / np.linalg.norm(np.cross(a, b), axis=1)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [0.5 * cot, 0.5 * cot]
+    p = X[T]
+    ar = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    for k in range(3):
+        np.add.at(area, T[:, k], ar / 3)
+    L = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    L = L - sp.diags(np.asarray(L.sum(axis=1)).ravel())
+    rim = np.zeros(n, bool)
+    edges = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
+    e, c = np.unique(edges, axis=0, return_counts=True)
+    rim[e[c == 1].ravel()] = True
+    inner = (area > 0) & ~rim
+    w = np.exp(-(V[:, 0] ** 2 + V[:, 1] ** 2) / width ** 2)
+    Lw = L @ w
+    return float(0.5 * np.sum(Lw[inner] ** 2 / area[inner]) / (2 * np.pi / width ** 2))
+
+
 def bending_corrected(thickness: float, E_s: float, factor: float):
     """The diagnostic skin whose hinges store the plate's energy on this
     mesh: the same membrane E_s t, the bending D divided by ``factor``
@@ -220,6 +256,8 @@ def vs_corrected(quick: bool, progress=print) -> dict:
     out = {"hinge_factor": factor, "width_m": a,
            "hinge_factor_by_width": {f"{w * 1000:g}mm": hinge_energy_factor(mesh.vertices, mesh.faces, w)
                                      for w in (0.002, 0.003, 0.005, 0.008)}}
+    out["cotan_factor_by_width"] = {f"{w * 1000:g}mm": cotan_energy_factor(mesh.vertices, mesh.faces, w)
+                                    for w in (0.002, 0.003, 0.005, 0.008)}
     for t, e in cases:
         key = f"{t * 1000:g}mm_{e / 1000:g}kPa_bending_corrected"
         progress(f"volspring {key}")
@@ -481,7 +519,12 @@ def report(res: dict) -> str:
           f"{vc['hinge_factor']:.3f}. The same measure tends to 1 on equilateral triangles (skin.rs's own "
           "test) and to about 1.5 on right isosceles triangles with one diagonal direction, 1.24 with "
           "alternating diagonals: the hinge stiffness D |e|²/(A1+A2) is exact for an equilateral "
-          "mesh only, and press_mesh refines the box's right triangles.", ""]
+          "mesh only, and press_mesh refines the box's right triangles."
+          + ("" if "cotan_factor_by_width" not in vc else
+             " The quadratic bending energy with the cotangent Laplacian, ½ D Σ (L w)² / A_i "
+             "(`cotan_energy_factor`), on the same surface: "
+             + ", ".join(f"s = {k}: {v:.3f}" for k, v in vc["cotan_factor_by_width"].items())
+             + " (it tends to 1 as the deflection spreads over more triangles)."), ""]
     L += _reading(res)
     if "breast" in res["vs"]:
         b = res["vs"]["breast"]
@@ -525,6 +568,14 @@ def _reading(res: dict) -> List[str]:
         L.append(f"- The continuum plate on a half-space (bending alone, exact D): its ratio over the FEM's "
                  f"{span(lambda r: r['ratio_plate'] / r['ratio_fem'])}; volspring's ratio over the plate's with the hinges' factor on D "
                  f"{span(lambda r: r['ratio_vs'] / r['ratio_plate_factor_D'])}.")
+    L.append("- So the FEM's layer acts as bending alone (its membrane adds little), while volspring's "
+             "membrane adds a share the FEM does not have. A flat linear membrane resists only tangential "
+             "motion of the surface; under the tool that comes from the contact forces, which volspring puts "
+             "along the sphere's normals (slopes up to a/R = 0.35-0.71 at 1-4 mm), whereas the linear FEM "
+             "presses along the axis only (gap and pressure along the press direction). That is the likely "
+             "source of the membrane share; it is not verified here (volspring has no axis-only contact to "
+             "switch to). The membrane-only skin keeps 1/100 of the bending, which the plate estimate puts at "
+             "under 2% of force.")
     if any(r.get("ratio_vs_fine") is not None for r in rows):
         L.append(f"- volspring refined to a/8: ratios {span('ratio_vs_fine')} (a/4: the 'volspring' column): "
                  "the hinge factor does not go away under refinement (it is the triangles' shape, not size).")
