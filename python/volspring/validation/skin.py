@@ -450,8 +450,9 @@ def report(res: dict) -> str:
              f"({res.get('total_s', 0):.0f} s of runs, wall time on a shared 2-core machine). The fidelity report's block (0.2 x 0.2 x 0.1 m, bottom held), "
              f"tissue E = {E_TISSUE:.0f} Pa, nu = {NU}, pressed at the centre of its top face by a rigid "
              f"frictionless sphere of R = {TIP_R * 1000:g} mm. FEM: the top t of the block a conforming layer "
-             "(gmsh OpenCASCADE fragment of two boxes) of E_s, nu = 0.45, P2 tetrahedra, elements "
-             f"{fine:g} x t/2 in the layer within 16 mm of the axis, growing by 0.3 m/m away from it; the quarter "
+             "(gmsh OpenCASCADE fragment of two boxes) of E_s, nu = 0.45, P2 tetrahedra, elements of "
+             f"{fine:g} x t/2 (mesh scale {fine:g}) in the layer within 16 mm of the axis, growing by 0.3 m/m "
+             "away from it; the quarter "
              "block with symmetry rollers (forces x 4); the press of the fidelity report (active set, P1 "
              "contact pressure through the mortar matrix). volspring: the same block surface refined by "
              "`press_mesh` (edges a/4 within 2.5 a, a = sqrt(R d) at 4 mm), `skin=vs.Skin(t, E_s)` "
@@ -525,7 +526,7 @@ def report(res: dict) -> str:
              "(`cotan_energy_factor`), on the same surface: "
              + ", ".join(f"s = {k}: {v:.3f}" for k, v in vc["cotan_factor_by_width"].items())
              + " (it tends to 1 as the deflection spreads over more triangles)."), ""]
-    L += _reading(res)
+    L += _reading(res) + [""]
     if "breast" in res["vs"]:
         b = res["vs"]["breast"]
         L += ["## Breast dome (volspring only)", "",
@@ -533,9 +534,13 @@ def report(res: dict) -> str:
               f"held, skin t = {b['skin']['thickness_m'] * 1000:g} mm, E_s = {b['skin']['E_Pa'] / 1000:g} kPa: "
               + ", ".join(f"{d * 1000:g} mm: {fn:.4f} -> {fs:.4f} N (x{r:.3f})" for d, fn, fs, r in
                           zip(b["depths_m"], b["force_none_N"], b["force_skin_N"], b["ratio"]))
-              + ". No FEM: a solid layer over the dome needs a conforming offset shell of elements <= t/2 "
-              "over its whole surface (gmsh cannot offset a discrete surface; hundreds of thousands of P2 "
-              "elements), not affordable here.", ""]
+              + ". Not validated: no FEM of the dome with a layer was run. gmsh's OpenCASCADE thick solid "
+              "works on CAD shapes, not on a triangle surface; an inner surface made by moving the vertices "
+              "along their normals by t could be meshed as a shell volume (as validation/fem_lumps.py meshes a "
+              "lump), but elements <= t/2 through a 1.5 mm shell over the dome's ~0.025 m² are of the order of "
+              "10^5-10^6 P2 tetrahedra, beyond this machine's direct solver in the time given. The dome's "
+              "stiffening is larger than the block's (x1.89-2.13 against x1.32-1.40): a curved shell also "
+              "carries load by its membrane, which a flat one cannot.", ""]
     return "\n".join(L)
 
 
