@@ -190,7 +190,8 @@ def hinge_energy_factor(V: np.ndarray, F: np.ndarray, width: float, z_top: float
     for s in (i, i + 1):
         o = half[s, 2]
         p = X[T[tri[s]]]
-        ar = 0.5 * np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        u, v = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        ar = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
         area += ar
         h = 2 * ar / np.sqrt(l2)
         alpha = np.einsum("ij,ij->i", X[o] - X[a], e) / l2
