@@ -5,8 +5,8 @@ fixed, the breast with its chest wall fixed; E = 3 kPa, nu = 0.45, 0.5 kg,
 gravity) in each engine and times steps of dt = 1 ms on one thread:
 
 - volspring, ``scheme="solid"`` (the default) and ``scheme="B"``, each with
-  the default ``Simulation`` (exact Newton, up to 8 iterations with a new
-  f64 factor each: two on the linear solid) and with the settings
+  the default ``Simulation`` (exact Newton, up to 8 iterations, an f64
+  factor; a linear model's matrix stays frozen) and with the settings
   ``vs.Realtime`` steps with (``ImplicitSettings::realtime()``: the matrix
   frozen at rest, one Newton iteration, an f32 factor);
 - MuJoCo: a 3-D ``flexcomp`` of the very tetrahedra the solid model runs on
