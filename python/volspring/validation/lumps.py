@@ -52,6 +52,10 @@ TOL_CONTRAST = 0.15       # the perception budget: a 15% force difference is wha
 R_MAP = 0.95
 WEBER = 0.15              # the trainee's threshold on force excess over normal tissue, same budget
 EDGE = 0.003              # surface edge under the tool (m); the FEM's convergence is measured at 4.5 and 3 mm
+# The study's edge: on two shared cores the 3 mm mesh (about 70,000 dofs) is
+# minutes of factorisation per lump modulus; the FEM convergence rows give
+# what 4.5 mm changes in the force and the contrast.
+EDGE_STUDY = 0.0045
 ZONE_R = 0.010            # radius of the fine zone around a press point (m)
 MAP_N, MAP_PITCH = 7, 0.005
 TRAINEE_PITCH = 0.015
@@ -168,10 +172,10 @@ def settings(quick: bool) -> dict:
     and every radius at 5 mm, both contrasts, on the block; 5 and 15 mm at
     10x on the dome. The quick run (CI) has one case on a coarser mesh."""
     if quick:
-        return {"edge": 0.0045, "contrast": {"block": [(0.005, 0.010, (10.0,))], "breast": []},
+        return {"edge": EDGE_STUDY, "contrast": {"block": [(0.005, 0.010, (10.0,))], "breast": []},
                 "maps": (), "trainee_seeds": (), "trainee_pitch": TRAINEE_PITCH, "fem_convergence": False}
     block = [(d, 0.010, CONTRASTS) for d in LUMP_DEPTHS] + [(0.005, r, (10.0,)) for r in LUMP_RADII if r != 0.010]
-    return {"edge": EDGE, "contrast": {"block": block, "breast": [(0.005, 0.010, CONTRASTS)]},
+    return {"edge": EDGE_STUDY, "contrast": {"block": block, "breast": [(0.005, 0.010, CONTRASTS)]},
             "maps": ((0.005, 0.010, 10.0),), "trainee_seeds": tuple(range(N_TRAINEE_CASES)),
             "trainee_pitch": TRAINEE_PITCH, "fem_convergence": True}
 
@@ -244,12 +248,12 @@ def map_grid(centre_xy, n=MAP_N, pitch=MAP_PITCH):
     return X, Y
 
 
-def detection_map(depth, radius, ratio, n=MAP_N, pitch=MAP_PITCH, with_model=True) -> dict:
+def detection_map(depth, radius, ratio, n=MAP_N, pitch=MAP_PITCH, with_model=True, edge=EDGE_STUDY) -> dict:
     """Force at 4 mm over an n x n grid above a lump on the block."""
     spec = shape_specs()[0]
     c = surface_point_above(spec["mesh"], spec["on_xy"])
     half = (n - 1) / 2 * pitch * np.sqrt(2)
-    mesh = refined_surface(spec, [c], radius=half + ZONE_R)
+    mesh = refined_surface(spec, [c], edge=edge, radius=half + ZONE_R)
     V, F = mesh.vertices, mesh.faces
     fixed = spec["fixed"](V)
     X, Y = map_grid(spec["on_xy"], n, pitch)
@@ -261,9 +265,9 @@ def detection_map(depth, radius, ratio, n=MAP_N, pitch=MAP_PITCH, with_model=Tru
     # fine under every press point, graded into the depth (a hemisphere of
     # the map's size at the tool's edge would double the dofs)
     fem = LumpFEM(V, F, E0, NU0, fixed, [lump], spec["h_max"],
-                  [FineZone(tuple(V[k]), pitch / 2, EDGE) for k in nodes])
+                  [FineZone(tuple(V[k]), pitch / 2, edge) for k in nodes])
     ff = np.array(fem_forces(fem, nodes, dirs)).reshape(n, n)
-    out = {"depth_m": depth, "radius_m": radius, "ratio_E": ratio, "n": n, "pitch_m": pitch,
+    out = {"depth_m": depth, "radius_m": radius, "ratio_E": ratio, "n": n, "pitch_m": pitch, "edge_m": edge,
            "x_m": X.tolist(), "y_m": Y.tolist(), "F_fem_N": ff.tolist(), "fem_dofs": int(fem.ndof),
            "t_fem_s": time.perf_counter() - t0, "n_surface": int(len(V)), "center_m": list(lump.center)}
     del fem
@@ -319,7 +323,7 @@ class Trainee:
     """The scripted trainee on the dome: its press grid, and the grid's
     forces on normal tissue (the dome without lumps), pressed once."""
 
-    def __init__(self, pitch=TRAINEE_PITCH, threshold=WEBER):
+    def __init__(self, pitch=TRAINEE_PITCH, threshold=WEBER, reference="same_elements"):
         import volspring as vs
         # the trainer's dome, fewer rings: the same surface to 0.1 mm, so
         # its cases (placed in the 22-ring dome) fit; a press costs ~2 s
@@ -330,9 +334,13 @@ class Trainee:
         self.idx = np.argwhere(self.inside)
         pts = [surface_point_above(self.mesh, (self.gx[i, j], self.gy[i, j])) for i, j in self.idx]
         self.nodes, self.dirs = press_points(self.mesh, pts)
+        if reference not in ("same_elements", "plain"):
+            raise ValueError(f"reference = {reference!r}: 'same_elements' or 'plain'")
+        self.reference = reference
         t0 = time.perf_counter()
-        self.normal = vs.Model(self.mesh, vs.Material(E0, NU0, MASS0), fixed=self.fixed)
-        self.F0 = self.grid_forces(self.normal)
+        self.F0 = None
+        if reference == "plain":
+            self.F0 = self.grid_forces(vs.Model(self.mesh, vs.Material(E0, NU0, MASS0), fixed=self.fixed))
         self.t_normal = time.perf_counter() - t0
 
     def grid_forces(self, model):
@@ -347,14 +355,18 @@ class Trainee:
         from ..apps.trainer import case_lumps, lump_depths, score_marks
         t1 = time.perf_counter()
         # a model of its own, its elements refined around the lumps (the
-        # normal model's coarse elements, re-used by with_inclusions, would
-        # over-stiffen them); the normal map is on the plain model's
-        # elements, so a few % of mesh difference remain (reported)
+        # plain model's coarse elements, re-used by with_inclusions, would
+        # over-stiffen them). Normal tissue is the same elements without the
+        # lumps: against the plain dome's own elements the forces differ by
+        # a median 4-6% and up to 23% where nothing is hidden (the contact
+        # patch spans a few nodes of the 6 mm surface), which a 15%
+        # threshold marks as lumps.
         model = vs.Model(self.mesh, vs.Material(E0, NU0, MASS0), fixed=self.fixed,
                          inclusions=case_lumps(vs, case))
         F = self.grid_forces(model)
-        ok = self.inside & np.isfinite(F) & np.isfinite(self.F0)
-        rel, marks = trainee_marks(F, self.F0, self.gx, self.gy, ok, self.threshold)
+        F0 = self.F0 if self.reference == "plain" else self.grid_forces(model.with_inclusions([]))
+        ok = self.inside & np.isfinite(F) & np.isfinite(F0)
+        rel, marks = trainee_marks(F, F0, self.gx, self.gy, ok, self.threshold)
         V = self.mesh.vertices
         row_of = {(int(i), int(j)): k for k, (i, j) in enumerate(self.idx)}
         mark_pts = [V[self.nodes[row_of[(i, j)]]].tolist() for i, j, _ in marks]
@@ -377,22 +389,28 @@ class Trainee:
                 "rel_map": np.where(np.isfinite(rel), rel, np.nan).tolist()}
 
 
-def trainee_study(seeds=tuple(range(N_TRAINEE_CASES)), pitch=TRAINEE_PITCH, progress=None) -> dict:
+def trainee_study(seeds=tuple(range(N_TRAINEE_CASES)), pitch=TRAINEE_PITCH, progress=None, partial=None) -> dict:
     """The trainee on the trainer's seeded dome cases (1 lump for even
-    seeds, 2 for odd)."""
-    from ..apps.trainer import random_case
+    seeds, 2 for odd where the generator fits two). ``partial(rows)`` is
+    called after every case."""
+    from ..apps.trainer import CaseError, random_case
     tr = Trainee(pitch)
     rows = []
     for seed in seeds:
-        case = random_case(int(seed), n_lumps=1 + int(seed) % 2, shape="dome", material={"E": E0, "nu": NU0})
+        try:
+            case = random_case(int(seed), n_lumps=1 + int(seed) % 2, shape="dome", material={"E": E0, "nu": NU0})
+        except CaseError:
+            # the generator found no room for a second lump with this seed: one lump
+            case = random_case(int(seed), n_lumps=1, shape="dome", material={"E": E0, "nu": NU0})
         rows.append(tr.play(case))
+        if partial:
+            partial(rows)
         if progress:
             progress(f"trainee seed {seed}")
     tot = {k: sum(r[k] for r in rows) for k in ("hits", "misses", "false_marks")}
     errs = [l["error_m"] for r in rows for l in r["lumps"] if l["error_m"] is not None]
-    return {"pitch_m": pitch, "threshold": tr.threshold, "n_presses": int(len(tr.idx)), "t_normal_s": tr.t_normal,
+    return {"pitch_m": pitch, "threshold": tr.threshold, "n_presses": int(len(tr.idx)), "reference": tr.reference,
             "gx_m": tr.gx.tolist(), "gy_m": tr.gy.tolist(),
-            "F_normal_N": np.where(np.isfinite(tr.F0), tr.F0, np.nan).tolist(),
             "cases": rows, "totals": tot, "lumps_total": sum(len(r["lumps"]) for r in rows),
             "mean_error_m": float(np.mean(errs)) if errs else None}
 
@@ -495,19 +513,30 @@ def goals(res) -> dict:
     return g
 
 
+def _excess_ratio(r):
+    """(C_model - 1) / (C_fem - 1): how much of the lump's extra force the
+    model gives (the contrast ratio is lenient for faint lumps, whose
+    contrast is near 1 on both sides)."""
+    cm = r.get("contrast_model")
+    return None if cm is None else (cm - 1) / (r["contrast_fem"] - 1)
+
+
 def _f(x, d=3):
     return "–" if x is None else f"{x:.{d}f}"
 
 
 def report(res) -> str:
     L = ["# Hidden stiff lumps (issue 10): contrast and detection against FEM, and a scripted trainee", ""]
-    L.append(f"Generated by `volspring validate{' --quick' if res['quick'] else ''}` in {res['total_s']:.0f} s. "
+    how = res.get("generated_by") or f"`volspring validate{' --quick' if res['quick'] else ''}`"
+    L.append(f"Generated by {how} in {res['total_s']:.0f} s. "
              f"Tissue E = {E0:.0f} Pa, nu = {NU0}; sphere lumps of E = 3x / 10x, the same nu; a rigid sphere "
              f"of R = {TIP_R * 1000:.0f} mm pressed {PRESS_DEPTH * 1000:.0f} mm along the inward normal. "
              "Lump depth: tissue from the skin point to the lump's nearest point along the inward normal. "
              "Contrast = F_on / F_off, on = over the lump, off = the mirror point x -> -x. FEM: P2 "
              "tetrahedra conforming to the lump (its own volume in the gmsh mesh), frictionless contact "
-             "(validation/fem_lumps.py).")
+             "(validation/fem_lumps.py). Both on the same surface, refined to a "
+             f"{res['settings']['edge'] * 1000:.1f} mm edge within {ZONE_R * 1000:.0f} mm of each press point; the "
+             "model's elements are its own (refined around the lump, docs/model.md §15.1).")
     L.append("")
     if not res["engine_has_inclusions"]:
         L += ["**The engine has no `vs.Inclusion` in this build: only the FEM side is computed.**", ""]
@@ -524,18 +553,21 @@ def report(res) -> str:
           + (f" (r = {', '.join(_f(x) for x in g['pearson_r'])})" if g["pearson_r"] else "") + " |", ""]
     L += ["## 1. Contrast over the lump", "",
           "| shape | depth (mm) | radius (mm) | E ratio | FEM F_on / F_off (N) | FEM contrast | model F_on / F_off (N) "
-          "| model contrast | model / FEM | pass |", "|---|---|---|---|---|---|---|---|---|---|"]
+          "| model contrast | model / FEM | excess model / FEM | pass |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["contrast"]:
         cr = r.get("contrast_ratio")
         L.append(f"| {r['shape']} | {r['depth_m'] * 1000:.0f} | {r['radius_m'] * 1000:.0f} | {r['ratio_E']:.0f} | "
                  f"{r['F_fem_on_N']:.4f} / {r['F_fem_off_N']:.4f} | {r['contrast_fem']:.3f} | "
                  f"{_f(r.get('F_model_on_N'), 4)} / {_f(r.get('F_model_off_N'), 4)} | {_f(r.get('contrast_model'))} | "
-                 f"{_f(cr)} | {'–' if cr is None else pf(abs(cr - 1) <= TOL_CONTRAST)} |"
+                 f"{_f(cr)} | {_f(_excess_ratio(r))} | {'–' if cr is None else pf(abs(cr - 1) <= TOL_CONTRAST)} |"
                  + (f" {r['error'][:80]}" if r.get("error") else ""))
+    L += ["", "Excess = contrast - 1, the lump's share of the force. Mesh noise: without a lump the model's "
+          "on and off presses are mirror images and should be equal; their ratio F_on/F_off is below."]
     hom = [r for r in res["contrast"] if r.get("F_model_homog_on_N")]
     if hom:
         L += ["", "The model without the lump, same surface: " + "; ".join(
-            f"{s}: F_on {h['F_model_homog_on_N']:.4f} N, F_off {h['F_model_homog_off_N']:.4f} N"
+            f"{s}: F_on {h['F_model_homog_on_N']:.4f} N, F_off {h['F_model_homog_off_N']:.4f} N "
+            f"(ratio {h['F_model_homog_on_N'] / h['F_model_homog_off_N']:.3f})"
             for s, h in {h['shape']: h for h in hom}.items())]
     if res.get("maps"):
         L += ["", f"## 2. Detection map ({MAP_N}x{MAP_N} at {MAP_PITCH * 1000:.0f} mm pitch, block, force at "
@@ -568,21 +600,28 @@ def report(res) -> str:
         t = tr["totals"]
         L += ["", "## 3. The scripted trainee (ten seeded dome cases, the trainer's generator and scoring)", "",
               f"It presses {tr['n_presses']} points ({tr['pitch_m'] * 1000:.0f} mm grid inside 0.8 of the base "
-              f"ellipse) {PRESS_DEPTH * 1000:.0f} mm deep, divides each force by the same press on normal tissue "
-              "(the dome without lumps: the dome's own force changes about twofold from the apex to the rim "
-              "with thickness and curvature, far more than a lump adds), and marks the grid's local maxima "
-              f"(8 neighbours) whose excess is at least {tr['threshold'] * 100:.0f}% (what a hand can tell). "
-              "A hit: a mark within the lump's radius + 10 mm of its skin point.", "",
+              f"ellipse; the dome of {TRAINEE_RESOLUTION} rings, the trainer's dome with fewer nodes) "
+              f"{PRESS_DEPTH * 1000:.0f} mm deep, divides each force by the same press on normal tissue "
+              "(the case's own elements without its lumps, `model.with_inclusions([])`: the dome's force changes "
+              "with thickness and curvature from apex to rim by more than a lump adds, and the plain dome's own "
+              "elements differ from the case's, refined around its lumps, by a median 4-6% and up to 23% of "
+              "force where nothing is hidden), and marks the grid's local maxima (8 neighbours) whose excess is "
+              f"at least {tr['threshold'] * 100:.0f}% (what a hand can tell). A hit: a mark within the lump's "
+              "radius + 10 mm of its skin point (the trainer's scoring). Seeds: 1 lump for even, 2 for odd "
+              "seeds where the generator fits two.", "",
               f"Totals: {t['hits']} hits of {tr['lumps_total']} lumps, {t['misses']} misses, "
               f"{t['false_marks']} false marks; mean distance error "
-              f"{_f(None if tr['mean_error_m'] is None else tr['mean_error_m'] * 1000, 1)} mm.", "",
+              f"{_f(None if tr['mean_error_m'] is None else tr['mean_error_m'] * 1000, 1)} mm. Peak excess near "
+              "a lump: the largest F/F_normal - 1 on the grid within its radius + 10 mm; far-field excess: "
+              "median |excess| / largest beyond radius + 20 mm of every lump.", "",
               "| seed | lumps (depth / radius mm, E ratio, peak excess near it) | hits | misses | false marks | "
-              "mean error (mm) |", "|---|---|---|---|---|---|"]
+              "mean error (mm) | far-field excess |", "|---|---|---|---|---|---|---|"]
         for c in tr["cases"]:
             desc = "; ".join(f"{l['depth_m'] * 1000:.0f}/{l['radius_m'] * 1000:.0f}, {l['ratio_E']:.1f}x, "
                              f"{_f(l['peak_excess'], 2)}" + (" (found)" if l["found"] else "") for l in c["lumps"])
             L.append(f"| {c['seed']} | {desc} | {c['hits']} | {c['misses']} | {c['false_marks']} | "
-                     f"{_f(None if c['mean_error_m'] is None else c['mean_error_m'] * 1000, 1)} |")
+                     f"{_f(None if c['mean_error_m'] is None else c['mean_error_m'] * 1000, 1)} | "
+                     f"{_f(c.get('far_rel_median_abs'))} / {_f(c.get('far_rel_max'))} |")
     L += ["", "## Timings", "", ", ".join(f"{k} {v:.0f} s" for k, v in res["timings_s"].items()), ""]
     return "\n".join(L)
 
@@ -609,18 +648,23 @@ def plot(res, path):
     ncol = 1 + 2 * max(1, len(maps[:1]))
     fig, ax = plt.subplots(1, ncol, figsize=(4.2 * ncol, 4))
     a = ax[0]
+    lo, hi = 0.9, max([1.1] + [r["contrast_fem"] for r in res["contrast"]]) * 1.1
+    x = np.linspace(lo, hi, 2)
+    a.fill_between(x, x * (1 - TOL_CONTRAST), x * (1 + TOL_CONTRAST), color="0.88", label="±15%", zorder=1)
+    a.plot(x, x, "k-", lw=0.8, zorder=2)
+    sc = None
     for shape, mk in (("block", "o"), ("breast", "s")):
         rows = [r for r in res["contrast"] if r["shape"] == shape and r.get("contrast_model")]
         if rows:
-            a.scatter([r["contrast_fem"] for r in rows], [r["contrast_model"] for r in rows], marker=mk,
-                      c=[r["depth_m"] * 1000 for r in rows], cmap="viridis", vmin=5, vmax=25, label=shape)
-    lo, hi = 0.95, max([1.1] + [r["contrast_fem"] for r in res["contrast"]]) * 1.1
-    x = np.linspace(lo, hi, 2)
-    a.plot(x, x, "k-", lw=0.8)
-    a.fill_between(x, x * (1 - TOL_CONTRAST), x * (1 + TOL_CONTRAST), color="0.85", label="±15%")
+            sc = a.scatter([r["contrast_fem"] for r in rows], [r["contrast_model"] for r in rows], marker=mk,
+                           s=[20 + 3 * r["radius_m"] * 1000 for r in rows],
+                           c=[r["depth_m"] * 1000 for r in rows], cmap="viridis", vmin=5, vmax=25, label=shape,
+                           edgecolors=["r" if r["ratio_E"] >= 10 else "k" for r in rows], zorder=3)
+    if sc is not None:
+        fig.colorbar(sc, ax=a, shrink=0.8, label="depth (mm)")
     a.set_xlabel("FEM contrast F_on/F_off")
     a.set_ylabel("model contrast")
-    a.set_title("contrast (colour: depth, mm)")
+    a.set_title("contrast (size: radius; red edge: 10x)", fontsize=9)
     a.legend(loc="upper left", fontsize=8)
     if maps:
         m = maps[0]
