@@ -595,10 +595,13 @@ def report(res) -> str:
                      f"{row['F_homog_on_N']:.4f} / {row['F_lump_on_N']:.4f} | {row['F_lump_off_N']:.4f} | "
                      f"{row['contrast']:.4f} | {'–' if ch is None else f'{100 * ch:+.1f}%'} | "
                      f"{'–' if cc is None else f'{100 * cc:+.1f}%'} |")
-    tr = res.get("trainee")
-    if tr:
+    for key in ("trainee", "trainee_fine"):
+        tr = res.get(key)
+        if not tr:
+            continue
         t = tr["totals"]
-        L += ["", "## 3. The scripted trainee (ten seeded dome cases, the trainer's generator and scoring)", "",
+        L += ["", f"## 3{'' if key == 'trainee' else 'b'}. The scripted trainee, {tr['pitch_m'] * 1000:.0f} mm grid "
+              "(ten seeded dome cases, the trainer's generator and scoring)", "",
               f"It presses {tr['n_presses']} points ({tr['pitch_m'] * 1000:.0f} mm grid inside 0.8 of the base "
               f"ellipse; the dome of {TRAINEE_RESOLUTION} rings, the trainer's dome with fewer nodes) "
               f"{PRESS_DEPTH * 1000:.0f} mm deep, divides each force by the same press on normal tissue "
