@@ -223,6 +223,11 @@ def contrast_study(quick: bool, with_model: bool = True, progress=None) -> List[
                     try:
                         model = vs_model(mesh, fixed, [lump])
                         m_on, m_off = vs_forces(model, mesh, nodes, dirs)
+                        # the same elements without the lump: separates the
+                        # lump's own stiffening from the elements refined
+                        # around it (which change the on-press by themselves)
+                        h_on, h_off = vs_forces(model.with_inclusions([]), mesh, nodes, dirs)
+                        row.update({"F_model_same_elements_on_N": h_on, "F_model_same_elements_off_N": h_off})
                     except Exception as e:  # noqa: BLE001 - reported in the row
                         m_on = m_off = None
                         row["error"] = f"{type(e).__name__}: {e}"
@@ -521,6 +526,13 @@ def _excess_ratio(r):
     return None if cm is None else (cm - 1) / (r["contrast_fem"] - 1)
 
 
+def _own_excess_ratio(r):
+    """The model's excess over its own elements without the lump, F_on /
+    F_on(no lump) - 1, over the FEM's mirror excess."""
+    h = r.get("F_model_same_elements_on_N")
+    return None if not h or r.get("F_model_on_N") is None else (r["F_model_on_N"] / h - 1) / (r["contrast_fem"] - 1)
+
+
 def _f(x, d=3):
     return "–" if x is None else f"{x:.{d}f}"
 
@@ -553,16 +565,31 @@ def report(res) -> str:
           + (f" (r = {', '.join(_f(x) for x in g['pearson_r'])})" if g["pearson_r"] else "") + " |", ""]
     L += ["## 1. Contrast over the lump", "",
           "| shape | depth (mm) | radius (mm) | E ratio | FEM F_on / F_off (N) | FEM contrast | model F_on / F_off (N) "
-          "| model contrast | model / FEM | excess model / FEM | pass |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| model contrast | model / FEM | excess model / FEM | excess on own elements / FEM | pass |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["contrast"]:
         cr = r.get("contrast_ratio")
         L.append(f"| {r['shape']} | {r['depth_m'] * 1000:.0f} | {r['radius_m'] * 1000:.0f} | {r['ratio_E']:.0f} | "
                  f"{r['F_fem_on_N']:.4f} / {r['F_fem_off_N']:.4f} | {r['contrast_fem']:.3f} | "
                  f"{_f(r.get('F_model_on_N'), 4)} / {_f(r.get('F_model_off_N'), 4)} | {_f(r.get('contrast_model'))} | "
-                 f"{_f(cr)} | {_f(_excess_ratio(r))} | {'–' if cr is None else pf(abs(cr - 1) <= TOL_CONTRAST)} |"
+                 f"{_f(cr)} | {_f(_excess_ratio(r))} | {_f(_own_excess_ratio(r))} | "
+                 f"{'–' if cr is None else pf(abs(cr - 1) <= TOL_CONTRAST)} |"
                  + (f" {r['error'][:80]}" if r.get("error") else ""))
-    L += ["", "Excess = contrast - 1, the lump's share of the force. Mesh noise: without a lump the model's "
-          "on and off presses are mirror images and should be equal; their ratio F_on/F_off is below."]
+    L += ["", "Excess = contrast - 1, the lump's share of the force. 'On own elements': the model's F_on "
+          "over the same press on its own elements without the lump (`model.with_inclusions([])`) - 1, "
+          "against the FEM's excess: the lump's stiffening alone, without the change the elements refined "
+          "around the lump make by themselves (the FEM's mirror presses without a lump agree to 1.9% at "
+          "this edge, 0.3% at 3 mm). Mesh noise: without a lump the plain model's on and off presses are "
+          "mirror images and should be equal; their ratio F_on/F_off is below."]
+    own = [(r, r["F_model_same_elements_on_N"] / r["F_model_same_elements_off_N"]) for r in res["contrast"]
+           if r.get("F_model_same_elements_on_N")]
+    if own:
+        L += ["", "The model's own elements without the lump (refined around where it was), F_on / F_off: "
+              + ", ".join(f"{r['shape']} {r['depth_m'] * 1000:.0f}/{r['radius_m'] * 1000:.0f} mm {x:.3f}"
+                          for r, x in own if r["ratio_E"] == max(q["ratio_E"] for q, _ in own
+                                                                  if q["shape"] == r["shape"]
+                                                                  and q["depth_m"] == r["depth_m"]
+                                                                  and q["radius_m"] == r["radius_m"]))]
     hom = [r for r in res["contrast"] if r.get("F_model_homog_on_N")]
     if hom:
         L += ["", "The model without the lump, same surface: " + "; ".join(
