@@ -581,6 +581,12 @@ def report(res) -> str:
           "around the lump make by themselves (the FEM's mirror presses without a lump agree to 1.9% at "
           "this edge, 0.3% at 3 mm). Mesh noise: without a lump the plain model's on and off presses are "
           "mirror images and should be equal; their ratio F_on/F_off is below."]
+    for ratio in sorted({r["ratio_E"] for r in res["contrast"]}):
+        xs = [_own_excess_ratio(r) for r in res["contrast"] if r["ratio_E"] == ratio and r["contrast_fem"] > 1.05]
+        xs = [x for x in xs if x is not None]
+        if xs:
+            L += ["", f"At {ratio:.0f}x, where the FEM's excess is over 5%, the model's excess on its own elements "
+                  f"is {min(xs):.2f}-{max(xs):.2f} of the FEM's."]
     own = [(r, r["F_model_same_elements_on_N"] / r["F_model_same_elements_off_N"]) for r in res["contrast"]
            if r.get("F_model_same_elements_on_N")]
     if own:
