@@ -376,10 +376,13 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
     with vs.Realtime(m, rate_hz=p["rate_hz"], radius=p["radius"], tip_radius=p["tip_radius"],
                      force_limit=force_limit, force_rate_limit=force_rate_limit) as rt:
         with Bridge(rt, host=host, port=port, watchdog_s=watchdog_s) as bridge:
-            print(f"volspring haptics on udp://{host}:{bridge.port} (model {label}, scheme {scheme}, loop "
-                  f"{rt.rate_hz:.0f} Hz, watchdog {watchdog_s * 1e3:g} ms, |F| <= {force_limit:g} N, "
-                  f"|dF/dt| <= {force_rate_limit:g} N/s); Ctrl+C to stop", flush=True)
+            # The announcement inside the try: a Ctrl+C that comes the moment
+            # a client has read it (a loaded machine may not have reached the
+            # loop yet) still ends cleanly.
             try:
+                print(f"volspring haptics on udp://{host}:{bridge.port} (model {label}, scheme {scheme}, loop "
+                      f"{rt.rate_hz:.0f} Hz, watchdog {watchdog_s * 1e3:g} ms, |F| <= {force_limit:g} N, "
+                      f"|dF/dt| <= {force_rate_limit:g} N/s); Ctrl+C to stop", flush=True)
                 while True:
                     time.sleep(report_s)
                     s = bridge.stats()
