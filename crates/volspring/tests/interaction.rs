@@ -93,8 +93,14 @@ fn loop_runs_stops_cleanly_and_never_tears_a_frame() {
     let top = model.rest_positions().iter().position(|x| x.z > 0.0499 && x.x.abs() < 1e-9 && x.y.abs() < 1e-9).unwrap();
     // The device holds the centre of the default sphere tool: 5 mm deep.
     let device = model.rest_positions()[top] + Vec3::new(0.0, 0.0, config.probe.tip_radius - 0.005);
-    rt.send(DeviceInput { device: Some(device), weights: WeightsMode::Runtime, radius: 0.03, locality: 0.3, reset_generation: 0 })
-        .unwrap();
+    rt.send(DeviceInput {
+        device: Some(device),
+        weights: WeightsMode::Runtime,
+        radius: 0.03,
+        locality: 0.3,
+        ..*rt.last_input()
+    })
+    .unwrap();
     let mut last_step = 0;
     for _ in 0..40 {
         std::thread::sleep(Duration::from_millis(10));
