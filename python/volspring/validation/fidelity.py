@@ -38,6 +38,7 @@ from ..geometry import shapes
 from ..geometry.mesh import Mesh
 from ..geometry.press import local_edge, press_mesh
 from ..geometry.tetra import tet_mesh_from_surface
+from .report import jsonable as _jsonable
 
 E0 = 3000.0
 MASS0 = 0.1
@@ -852,18 +853,6 @@ def report(res) -> str:
                  f"model {r['t_model_s']:.0f} s")
     L.append("")
     return "\n".join(L)
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return o
 
 
 def write(res, out) -> Dict[str, str]:

@@ -39,6 +39,7 @@ import numpy as np
 from ..geometry import shapes
 from ..geometry.press import local_edge, press_mesh
 from .fem_lumps import FineZone, Lump, LumpFEM
+from .report import jsonable as _jsonable
 
 E0 = 3000.0
 NU0 = 0.45
@@ -660,20 +661,6 @@ def report(res) -> str:
                      f"{_f(c.get('far_rel_median_abs'))} / {_f(c.get('far_rel_max'))} |")
     L += ["", "## Timings", "", ", ".join(f"{k} {v:.0f} s" for k, v in res["timings_s"].items()), ""]
     return "\n".join(L)
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def plot(res, path):

@@ -30,6 +30,7 @@ from typing import Dict, List
 import numpy as np
 
 from .fem_skin import LayerFEM, layered_block_mesh
+from .report import jsonable as _jsonable
 
 E_TISSUE = 3000.0
 NU = 0.45
@@ -586,18 +587,6 @@ def _reading(res: dict) -> List[str]:
         L.append(f"- volspring refined to a/8: ratios {span('ratio_vs_fine')} (a/4: the 'volspring' column): "
                  "the hinge factor does not go away under refinement (it is the triangles' shape, not size).")
     return L
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return o
 
 
 def write(res: dict, out) -> Dict[str, str]:
