@@ -172,15 +172,7 @@ pub fn solve_contact(
             }
         }
         // Capacitance matrix over the active set, then λ by Cholesky.
-        let k = contact.active.len();
-        contact.a.resize(k * k, 0.0);
-        contact.l.resize(k * k, 0.0);
-        contact.lambda.resize(k, 0.0);
-        for (q, &cq) in contact.active.iter().enumerate() {
-            for (p, &cp) in contact.active.iter().enumerate() {
-                contact.a[p * k + q] = response(contact, cp, cq);
-            }
-        }
+        let k = fill_capacitance(contact);
         for (p, &cp) in contact.active.iter().enumerate() {
             contact.lambda[p] = -contact.cand_gap[cp];
         }
@@ -248,14 +240,7 @@ fn tool_stiffness(contact: &mut Contact) -> Mat3 {
     if k == 0 || contact.active.iter().any(|&c| contact.slot_of[contact.candidates[c]] == u32::MAX) {
         return Mat3::zeros();
     }
-    contact.a.resize(k * k, 0.0);
-    contact.l.resize(k * k, 0.0);
-    contact.lambda.resize(k, 0.0);
-    for (q, &cq) in contact.active.iter().enumerate() {
-        for (p, &cp) in contact.active.iter().enumerate() {
-            contact.a[p * k + q] = response(contact, cp, cq);
-        }
-    }
+    fill_capacitance(contact);
     let mut out = Mat3::zeros();
     for axis in 0..3 {
         for (p, &cp) in contact.active.iter().enumerate() {
@@ -272,6 +257,21 @@ fn tool_stiffness(contact: &mut Contact) -> Mat3 {
         }
     }
     0.5 * (out + out.transpose())
+}
+
+/// The capacitance matrix `A` of the active set into `contact.a` (row-major,
+/// k × k) with room for its factor and forces; returns k.
+fn fill_capacitance(contact: &mut Contact) -> usize {
+    let k = contact.active.len();
+    contact.a.resize(k * k, 0.0);
+    contact.l.resize(k * k, 0.0);
+    contact.lambda.resize(k, 0.0);
+    for (q, &cq) in contact.active.iter().enumerate() {
+        for (p, &cp) in contact.active.iter().enumerate() {
+            contact.a[p * k + q] = response(contact, cp, cq);
+        }
+    }
+    k
 }
 
 /// `n_pᵀ [S⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per newton on

@@ -766,27 +766,31 @@ fn run(
             }
             tx.publish();
         }
-        // Park (stop() unparks) until 200 µs before the tick, spin the rest.
-        let now = Instant::now();
-        if next > now {
-            let wake = next - Duration::from_micros(200);
-            while running.load(Ordering::Acquire) {
-                let now = Instant::now();
-                if now + Duration::from_micros(100) >= wake {
-                    break;
-                }
-                std::thread::park_timeout(wake - now);
-            }
-            while running.load(Ordering::Relaxed) && Instant::now() < next {
-                std::hint::spin_loop();
-            }
-            next += period;
-        } else {
-            // Behind: do not try to catch up with a burst of steps.
-            next = now + period;
-        }
+        next = wait_for_tick(next, period, Duration::from_micros(200), &running);
     }
     tick.state
+}
+
+/// Sleeps until `next`: parked (stop() unparks) until `slack` before it,
+/// spinning the rest for a precise tick; returns the tick after. A loop
+/// that is behind does not try to catch up with a burst.
+fn wait_for_tick(next: Instant, period: Duration, slack: Duration, running: &AtomicBool) -> Instant {
+    let now = Instant::now();
+    if next <= now {
+        return now + period;
+    }
+    let wake = next - slack;
+    while running.load(Ordering::Acquire) {
+        let now = Instant::now();
+        if now + slack / 2 >= wake {
+            break;
+        }
+        std::thread::park_timeout(wake - now);
+    }
+    while running.load(Ordering::Relaxed) && Instant::now() < next {
+        std::hint::spin_loop();
+    }
+    next + period
 }
 
 /// The haptic loop (§16): each tick, pass the device input on to the global
@@ -848,19 +852,7 @@ fn run_haptic(
             window_ticks = 0;
         }
         out_tx.write(out);
-        // Park until 60 µs before the tick (a timer's slack), spin the rest.
-        let now = Instant::now();
-        if next > now {
-            let wake = next - Duration::from_micros(60);
-            if now < wake {
-                std::thread::park_timeout(wake - now);
-            }
-            while running.load(Ordering::Relaxed) && Instant::now() < next {
-                std::hint::spin_loop();
-            }
-            next += period;
-        } else {
-            next = now + period;
-        }
+        // 60 µs of spin: about a timer's slack at a 250 µs period.
+        next = wait_for_tick(next, period, Duration::from_micros(60), &running);
     }
 }
