@@ -46,14 +46,18 @@ def one_thread() -> None:
 
 
 def require_peers():
-    """The peers' modules, or a RuntimeError naming the extra to install."""
-    try:
-        import mujoco
-        import pybullet
-    except ImportError as e:
-        raise RuntimeError(f"--peers needs MuJoCo and PyBullet ({e.name or e} is missing): "
-                           f"{INSTALL_HINT}") from None
-    return mujoco, pybullet
+    """The peers' modules, or a RuntimeError naming every one missing and
+    the extra to install."""
+    found, missing = {}, []
+    for name in ("mujoco", "pybullet"):
+        try:
+            found[name] = __import__(name)
+        except ImportError:
+            missing.append(name)
+    if missing:
+        raise RuntimeError(f"--peers needs MuJoCo and PyBullet ({' and '.join(missing)} "
+                           f"{'is' if len(missing) == 1 else 'are'} missing): {INSTALL_HINT}")
+    return found["mujoco"], found["pybullet"]
 
 
 @dataclass
