@@ -196,11 +196,6 @@ def set_E(page, E):
     assert abs(page.evaluate("volspring.state.E") - E) / E < 0.01
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "flaky on a loaded 2-core machine: after a material change the solid breast's loop runs at 1-2 Hz "
-    "(first-touch column solves take about 1 s, the page's software rendering takes a core) and the drag "
-    "sometimes never registers contact within 30 s; the same physics is asserted in test_realtime.py "
-    "(test_ten_times_E_feels_ten_times_the_force) and test_server.py on the cube"))
 def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
     # The fingertip is rigid (docs/model.md §14): the same drag presses the
     # tissue about as deep at any E, and the force follows E (8x here; the
@@ -212,7 +207,17 @@ def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
         res[E] = drag(page)
         settle(page)
     set_E(page, 3000.0)
-    assert res[1500.0]["contact"] and res[12000.0]["contact"], {E: (r["loop"], r["dev"], r["F"]) for E, r in res.items()}
+    missed = [E for E, r in res.items() if not r["contact"]]
+    slow = [E for E in missed if (res[E]["loop"] or {}).get("rate_hz", 0.0) < 5.0]
+    if missed and slow == missed:
+        # On a loaded 2-core machine a rebuilt solid breast's body can run at
+        # 1-2 Hz (its first touch's column solves take about 1 s and the
+        # page's software rendering takes a core): then the drag may end
+        # before a step sees the contact. That measures the machine; the
+        # physics is asserted in test_realtime.py and test_server.py.
+        pytest.skip("the body stepped below 5 Hz and missed the drag: " +
+                    ", ".join(f"E={E:g}: {res[E]['loop'].get('rate_hz', 0.0):.1f} Hz" for E in slow))
+    assert not missed, {E: (r["loop"], r["dev"], r["F"]) for E, r in res.items()}
     assert res[12000.0]["F"] > 4.0 * res[1500.0]["F"], res
     assert page.console_errors == []
 

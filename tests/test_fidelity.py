@@ -40,9 +40,10 @@ def test_fem_reproduces_uniaxial_stress_and_bounds_the_sag():
     assert abs(c["rollers"]["E_fem_over_E"] - 1) < 1e-6
     # Under self-weight the free column's field has a (nu rho g r^2 / 2E)
     # warping term that the flat roller bottom forbids: the constraint can
-    # only stiffen, so the FEM's sag lies a little under rho g H^2/(2E).
+    # only stiffen, so the FEM's sag lies under rho g H^2/(2E), by at most
+    # that term over the sag, nu r^2 / H^2 <= nu/2 at the cube's corner.
     s = fd.self_weight_sag(NU, n=4)
-    assert 0.9 < s["fem_over_formula"] <= 1.0
+    assert 1.0 - NU / 2 < s["fem_over_formula"] <= 1.0
 
 
 def test_fem_contact_is_complementary_and_near_hertz(block):
@@ -50,13 +51,17 @@ def test_fem_contact_is_complementary_and_near_hertz(block):
         assert p["fem_max_penetration_m"] < 1e-9 * p["depth_m"] + 1e-15
         assert not p["fem_candidates_saturated"]
         # a half-space is 5 contact radii below: the clamped base and the
-        # mesh may stiffen it by a few %, never by 15%
+        # displacement FEM only stiffen it, by less than the 15% budget; below
+        # 1 only by the FEM's own error, which falls as the mesh is halved
+        # (press forces -2.2% and -1.4% at the last halving,
+        # docs/validation/fidelity.md): 5% is over twice that
         assert 0.95 < p["F_fem_N"] / p["F_sneddon_N"] < 1.15
 
 
 def test_fem_patch_is_a_little_stiffer_than_boussinesq(block):
-    # the clamped base at 0.1 m stiffens a 5-20 mm patch: FEM/Boussinesq
-    # must lie below 1 (and not far below for the smallest patch)
+    # the clamped base at h = 0.1 m stiffens a 5-20 mm patch: FEM/Boussinesq
+    # must lie below 1; a layer's correction is of order a/h, 0.05 for the
+    # 5 mm patch, so that one lies within twice it
     f = [p["fem_over_boussinesq"] for p in block[NU]["patch"]]
     assert all(x < 1.0 for x in f)
     assert f[0] > 0.9
