@@ -44,10 +44,6 @@ pub struct Contact {
     pub node_force: Vec<f64>,
     /// Node normals `n_j` (unit, out of the tool) of the contact nodes.
     pub node_normal: Vec<Vec3>,
-    /// The contact stiffness the tool feels, `K_tool = Nᵀ A⁻¹ N` (N/m,
-    /// §16.1): moving the tool by `δc` with the same contact nodes changes
-    /// the device's force by `-K_tool δc`. Zero without contact.
-    pub tool_stiffness: Mat3,
     // Cached columns S⁻¹ e_{3j+a} (a = 0, 1, 2) of a node, 3 × 3n values,
     // valid for one factorisation (`generation`).
     slot_of: Vec<u32>,
@@ -87,7 +83,6 @@ pub fn solve_contact(
     mut column: impl FnMut(&[usize], &mut [f64]),
 ) -> usize {
     contact.force = Vec3::zeros();
-    contact.tool_stiffness = Mat3::zeros();
     // The last solve's contact nodes start the next one active: a rim node
     // then does not flip in and out between Newton iterations.
     std::mem::swap(&mut contact.nodes, &mut contact.previous);
@@ -227,8 +222,21 @@ pub fn solve_contact(
         contact.node_force.push(lam);
         contact.node_normal.push(nrm);
     }
-    contact.tool_stiffness = tool_stiffness(contact);
     solves
+}
+
+impl Contact {
+    /// The contact stiffness the tool feels after the last solve,
+    /// `K_tool = Nᵀ A⁻¹ N` (N/m, §16.1): moving the tool by `δc` with the
+    /// same contact nodes changes the device's force by `-K_tool δc`. Zero
+    /// without contact. Computed on demand (the haptic loop wants it once a
+    /// step, not once a Newton iteration).
+    pub fn tool_stiffness(&mut self) -> Mat3 {
+        if self.nodes.is_empty() {
+            return Mat3::zeros();
+        }
+        tool_stiffness(self)
+    }
 }
 
 /// `K_tool = Nᵀ A⁻¹ N` over the final active set (§16.1): the gaps move by

@@ -742,13 +742,14 @@ fn run(
         frame_tx.publish();
         if let Some(tx) = &mut local_tx {
             // §16: what the haptic loop needs until the next step.
+            let stiffness = tick.state.contact.tool_stiffness();
             let (state, model) = (&tick.state, &tick.model);
             let local = tx.input_buffer_mut();
             local.step = stats.steps;
             local.centre = state.contact.tool.map(|t| t.centre);
             local.radius = tick.probe.probe.tip_radius;
             local.force = model_force;
-            local.stiffness = state.contact.tool_stiffness;
+            local.stiffness = stiffness;
             local.touching = !state.contact.nodes.is_empty();
             local.coupled = tick.probe.probe.kind == ProbeKind::Patch;
             local.fault = error.is_some();

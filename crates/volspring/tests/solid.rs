@@ -210,3 +210,40 @@ fn the_exact_newton_step_of_a_linear_solid_is_factored_once() {
     assert_eq!(exact.system_generation(), frozen.system_generation());
     assert_eq!(frozen.system_generation(), 1, "one factorisation for five steps");
 }
+
+#[test]
+fn the_tool_stiffness_is_the_derivative_of_the_contact_force() {
+    // K_tool = NᵀA⁻¹N (§16.1) against central differences of static
+    // presses. It keeps the contact normals fixed; the true derivative adds
+    // their turning as the tool and the nodes move on the sphere, a
+    // geometric stiffness of at most Σ λ_j / |x_j - c| = |F|/R in any
+    // component: that bounds the difference (measured: 0.2% of K_zz here).
+    let (l, r, depth) = (0.1, 0.01, 0.002);
+    let model = solid_box([l, l, 0.05], [8, 8, 4], 3000.0, 0.45, |p| [(p.z + 0.025).abs() < 1e-12; 3]);
+    let press = |centre: Vec3| {
+        let mut state = State::new(&model).unwrap();
+        state.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
+        solve_static(&model, &mut state, 30, 1e-12).unwrap();
+        state
+    };
+    let c0 = Vec3::new(0.0, 0.0, 0.025 + r - depth);
+    let mut state = press(c0);
+    let k = state.contact.tool_stiffness();
+    let c = &state.contact;
+    let turning: f64 = c
+        .nodes
+        .iter()
+        .zip(&c.node_force)
+        .zip(&c.node_normal)
+        .map(|((&j, &lam), _n)| lam / (state.positions[j] - c0).norm())
+        .sum();
+    let nodes = c.nodes.clone();
+    let h = 1e-7;
+    let (up, down) = (press(c0 + Vec3::new(0.0, 0.0, h)), press(c0 - Vec3::new(0.0, 0.0, h)));
+    assert_eq!(up.contact.nodes, nodes, "the finite difference must keep the contact nodes");
+    assert_eq!(down.contact.nodes, nodes);
+    // The force on the tissue grows as the tool comes down: dF/dc = K_tool.
+    let fd = (up.contact.force.z - down.contact.force.z) / (2.0 * h);
+    assert!(k[(2, 2)] > 0.0 && (k - k.transpose()).norm() < 1e-9 * k.norm());
+    assert!((fd - k[(2, 2)]).abs() <= turning + 1e-4 * k[(2, 2)], "fd {fd} vs K_zz {} (turning {turning})", k[(2, 2)]);
+}
