@@ -17,6 +17,7 @@ pub mod interaction;
 pub mod linear;
 pub mod material;
 pub mod model;
+pub mod ordering;
 pub mod realtime;
 pub mod shapes;
 pub mod skin;

@@ -5,10 +5,12 @@
 //! factorisation is numeric only, into memory sized up front (faer).
 
 use crate::error::{Error, Result};
-use crate::geometry::Mat3;
+use crate::geometry::{Mat3, Vec3};
+use crate::ordering::nested_dissection;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
+use faer::perm::PermRef;
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky, SymmetricOrdering};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 
@@ -79,6 +81,22 @@ impl BlockMatrix {
         }
         let values = vec![0.0; row_idx.len()];
         BlockMatrix { n_dof, col_ptr, row_idx, values, upper, fixed_zero, fixed_diag }
+    }
+
+    /// The lower-triangular pattern (for symbolic analyses).
+    pub fn symbolic_pattern(&self) -> SymbolicSparseColMatRef<'_, usize> {
+        self.symbolic()
+    }
+
+    /// Each node's neighbours in the pattern (both directions).
+    pub fn node_neighbours(&self) -> Vec<Vec<usize>> {
+        let mut nb = self.upper.clone();
+        for (i, up) in self.upper.iter().enumerate() {
+            for &j in up {
+                nb[j].push(i);
+            }
+        }
+        nb
     }
 
     pub fn n_dof(&self) -> usize {
@@ -180,14 +198,27 @@ pub struct Cholesky {
 }
 
 impl Cholesky {
-    pub fn new(matrix: &BlockMatrix) -> Result<Self> {
-        let symbolic = factorize_symbolic_cholesky(
-            matrix.as_faer().symbolic(),
-            Side::Lower,
-            Default::default(),
-            Default::default(),
-        )
-        .map_err(|e| Error::Solver(format!("symbolic factorisation failed: {e:?}")))?;
+    /// The symbolic factorisation of `matrix`'s pattern under the better of
+    /// two fill-reducing orders (§8.3): faer's minimum degree and nested
+    /// dissection of the nodes at `positions` (one per block row, m). The
+    /// one whose factor has fewer entries is kept; on meshes of more than a
+    /// few thousand nodes that is nested dissection.
+    pub fn new(matrix: &BlockMatrix, positions: &[Vec3]) -> Result<Self> {
+        let symbolic_with = |ordering: SymmetricOrdering<'_, usize>| {
+            factorize_symbolic_cholesky(matrix.as_faer().symbolic(), Side::Lower, ordering, Default::default())
+                .map_err(|e| Error::Solver(format!("symbolic factorisation failed: {e:?}")))
+        };
+        let amd = symbolic_with(SymmetricOrdering::Amd)?;
+        let symbolic = if positions.len() * 3 == matrix.n_dof() && positions.len() > 1 {
+            let order = nested_dissection(positions, &matrix.node_neighbours());
+            let fwd: Vec<usize> = order.iter().flat_map(|&i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+            let inv = crate::ordering::inverse(&fwd);
+            let perm = PermRef::new_checked(&fwd, &inv, fwd.len());
+            let nd = symbolic_with(SymmetricOrdering::Custom(perm))?;
+            if nd.len_val() < amd.len_val() { nd } else { amd }
+        } else {
+            amd
+        };
         let len = symbolic.len_val();
         let req = symbolic
             .factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())

@@ -73,7 +73,7 @@ impl State {
             neighbours[j].push(i);
         }
         let matrix = BlockMatrix::new(&neighbours, &model.fixed_dof);
-        let cholesky = Cholesky::new(&matrix)?;
+        let cholesky = Cholesky::new(&matrix, model.rest_positions())?;
         Ok(State {
             positions: model.rest_positions().to_vec(),
             velocities: vec![Vec3::zeros(); n],
