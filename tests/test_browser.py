@@ -207,7 +207,12 @@ def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
         res[E] = drag(page)
         settle(page)
     set_E(page, 3000.0)
-    missed = [E for E, r in res.items() if not r["contact"]]
+    # The hand feels the haptic loop's force (docs/model.md §16): before the
+    # body's step has solved the contact it is the first touch's Hertz force
+    # on the surface the last step left (§16.2), which follows E too. So a
+    # drag counts when a force was felt; the body's own contact flag can lag
+    # it by a step (measured: a drag at 16 Hz felt 6 mN with the flag off).
+    missed = [E for E, r in res.items() if not (r["contact"] or r["F"] > 1e-3)]
     slow = [E for E in missed if (res[E]["loop"] or {}).get("rate_hz", 0.0) < 5.0]
     if missed and slow == missed:
         # On a loaded 2-core machine a rebuilt solid breast's body can run at

@@ -134,10 +134,15 @@ fn first_touch(local: &LocalContact, c: Vec3) -> Vec3 {
 }
 
 /// Fills `patch` with the surface positions within `reach` (m) of `c`,
-/// nearest first when more than `PATCH_CAPACITY` are that close. `scratch`
-/// holds (distance², index) pairs; neither allocates once grown.
+/// nearest first when more than `PATCH_CAPACITY` are that close, of the
+/// nodes with `movable[i]`: the body's contact (§14) takes only nodes that
+/// can move, so a fixed node inside the tool must not be felt either (it
+/// was: a fingertip pushed onto the held base felt a force for as long as
+/// it stayed there while the body saw no contact). `scratch` holds
+/// (distance², index) pairs; neither allocates once grown.
 pub fn gather_patch(
     surface: &[Vec3],
+    movable: &[bool],
     c: Vec3,
     reach: f64,
     scratch: &mut Vec<(f64, usize)>,
@@ -147,7 +152,7 @@ pub fn gather_patch(
     let r2 = reach * reach;
     for (i, x) in surface.iter().enumerate() {
         let d2 = (x - c).norm_squared();
-        if d2 < r2 {
+        if d2 < r2 && movable[i] {
             scratch.push((d2, i));
         }
     }
@@ -251,10 +256,27 @@ mod tests {
     fn the_patch_keeps_the_nearest_nodes_when_too_many_are_near() {
         let surface: Vec<Vec3> = (0..2000).map(|i| Vec3::new(i as f64 * 1e-4, 0.0, 0.0)).collect();
         let (mut scratch, mut patch) = (Vec::new(), Vec::new());
-        gather_patch(&surface, Vec3::zeros(), 1.0, &mut scratch, &mut patch);
+        let movable = vec![true; surface.len()];
+        gather_patch(&surface, &movable, Vec3::zeros(), 1.0, &mut scratch, &mut patch);
         assert_eq!(patch.len(), PATCH_CAPACITY);
         assert!(patch.iter().all(|p| p.x < PATCH_CAPACITY as f64 * 1e-4));
-        gather_patch(&surface, Vec3::zeros(), 1e-3, &mut scratch, &mut patch);
+        gather_patch(&surface, &movable, Vec3::zeros(), 1e-3, &mut scratch, &mut patch);
         assert_eq!(patch.len(), 10);
+    }
+
+    #[test]
+    fn a_fixed_node_inside_the_tool_is_not_felt() {
+        // Regression: the body's contact skips held nodes, so the first
+        // touch must too (a press on the held base felt a force the body
+        // never solved).
+        let surface = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(0.05, 0.0, 0.0)];
+        let (mut scratch, mut patch) = (Vec::new(), Vec::new());
+        gather_patch(&surface, &[false, true], Vec3::new(0.0, 0.0, 0.007), 0.06, &mut scratch, &mut patch);
+        assert_eq!(patch, vec![surface[1]]);
+        let mut local = touching(Mat3::zeros());
+        local.touching = false;
+        local.centre = None;
+        local.patch = patch;
+        assert_eq!(local_force(&local, Some(Vec3::new(0.0, 0.0, 0.007))), Vec3::zeros());
     }
 }

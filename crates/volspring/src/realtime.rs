@@ -609,6 +609,8 @@ fn run(
     halted: Arc<AtomicBool>,
 ) -> State {
     let mut patch_scratch: Vec<(f64, usize)> = Vec::with_capacity(model.n_surface);
+    // The nodes the contact may push (§14: a node with every dof held is no candidate).
+    let movable: Vec<bool> = (0..model.n_surface).map(|j| (0..3).any(|a| !model.fixed_dof[3 * j + a])).collect();
     let mut model_force = Vec3::zeros();
     let n = model.n_nodes();
     let mut dt = 1.0 / config.rate_hz;
@@ -758,6 +760,7 @@ fn run(
                 // at 1 m/s covers 2 cm in 20 ms): the first touch's surface.
                 Some(c) if !local.coupled => gather_patch(
                     &state.positions[..model.n_surface],
+                    &movable,
                     c,
                     local.radius + 0.02,
                     &mut patch_scratch,
