@@ -281,31 +281,40 @@ impl SurfaceMesh {
         let mut best: Option<f64> = None;
         for tri in &self.triangles {
             let [a, b, c] = tri.map(|i| self.vertices[i]);
-            let e1 = b - a;
-            let e2 = c - a;
-            let p = dir.cross(&e2);
-            let det = e1.dot(&p);
-            if det.abs() < 1e-300 {
-                continue;
-            }
-            let inv = 1.0 / det;
-            let s = origin - a;
-            let u = s.dot(&p) * inv;
-            if !(-1e-9..=1.0 + 1e-9).contains(&u) {
-                continue;
-            }
-            let q = s.cross(&e1);
-            let v = dir.dot(&q) * inv;
-            if v < -1e-9 || u + v > 1.0 + 1e-9 {
-                continue;
-            }
-            let t = e2.dot(&q) * inv;
-            if t > min_t && best.is_none_or(|b| t < b) {
-                best = Some(t);
+            if let Some(t) = ray_triangle(origin, dir, &a, &b, &c) {
+                if t > min_t && best.is_none_or(|b| t < b) {
+                    best = Some(t);
+                }
             }
         }
         best
     }
+}
+
+/// The ray parameter where `origin + t dir` meets triangle (a, b, c)
+/// (Möller–Trumbore, accepting 1e-9 outside its edges in barycentric
+/// terms so that a ray through an edge or a vertex is not lost), or None.
+#[inline]
+pub fn ray_triangle(origin: &Vec3, dir: &Vec3, a: &Vec3, b: &Vec3, c: &Vec3) -> Option<f64> {
+    let e1 = b - a;
+    let e2 = c - a;
+    let p = dir.cross(&e2);
+    let det = e1.dot(&p);
+    if det.abs() < 1e-300 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = origin - a;
+    let u = s.dot(&p) * inv;
+    if !(-1e-9..=1.0 + 1e-9).contains(&u) {
+        return None;
+    }
+    let q = s.cross(&e1);
+    let v = dir.dot(&q) * inv;
+    if v < -1e-9 || u + v > 1.0 + 1e-9 {
+        return None;
+    }
+    Some(e2.dot(&q) * inv)
 }
 
 /// Enclosed volume `V = 1/6 Σ_t x_a·(x_b × x_c)` (§1), m³.

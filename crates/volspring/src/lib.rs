@@ -18,6 +18,7 @@ pub mod linear;
 pub mod material;
 pub mod model;
 pub mod ordering;
+pub mod raycast;
 pub mod realtime;
 pub mod shapes;
 pub mod skin;

@@ -241,13 +241,14 @@ impl Model {
             .vertices
             .iter()
             .fold(0.0f64, |m, v| m.max((v - centroid).norm()));
+        let tree = crate::raycast::TriangleTree::new(&mesh);
         for i in 0..n {
             let column = |dir: &Vec3| -> f64 {
                 match (options.discretisation, options.column) {
                     (Discretisation::Radial, _) => 2.0 * node_height[i],
                     (Discretisation::Normal, ColumnLength::Projection) => node_height[i],
-                    (Discretisation::Normal, ColumnLength::Through) => mesh
-                        .ray_cast(&mesh.vertices[i], &(-dir), 1e-9 * scale)
+                    (Discretisation::Normal, ColumnLength::Through) => tree
+                        .cast(&mesh, &mesh.vertices[i], &(-dir), 1e-9 * scale)
                         .unwrap_or(2.0 * node_height[i]),
                 }
             };
