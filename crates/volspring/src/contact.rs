@@ -44,6 +44,9 @@ pub struct Contact {
     pub node_force: Vec<f64>,
     /// Node normals `n_j` (unit, out of the tool) of the contact nodes.
     pub node_normal: Vec<Vec3>,
+    /// Active-set rounds the last solve took (each a k×k capacitance and
+    /// its Cholesky).
+    pub rounds: usize,
     // Cached columns S⁻¹ e_{3j+a} (a = 0, 1, 2) of a node, 3 × 3n values,
     // valid for one factorisation (`generation`).
     slot_of: Vec<u32>,
@@ -129,19 +132,29 @@ pub fn solve_contact(
     }
     let mut solves = 0;
     let tol = 1e-9 * r;
-    // Active set: start with every node predicted inside, and the last
-    // solve's contact nodes.
+    // Active set: start with the last solve's contact nodes, which in a
+    // press held or moved a little are the answer or near it; without them
+    // (a first touch), with every node predicted inside. (Starting with
+    // both, a held press on the 40,962-node icosphere began each step with
+    // the ~150 nodes its unconstrained update sank into the sphere and
+    // dropped them one a round: 120 rounds of k×k capacitance and Cholesky,
+    // 77 ms a step against 25 ms without the tool.)
     contact.active.clear();
     for c in 0..m {
-        if contact.cand_gap[c] < 0.0 || contact.previous.contains(&contact.candidates[c]) {
+        if contact.previous.contains(&contact.candidates[c]) {
             contact.active.push(c);
         }
+    }
+    if contact.active.is_empty() {
+        contact.active.extend((0..m).filter(|&c| contact.cand_gap[c] < 0.0));
     }
     contact.gap_now.resize(m, 0.0);
     contact.good.clear();
     contact.good_lambda.clear();
     let mut converged = false;
+    contact.rounds = 0;
     for _round in 0..4 * m + 8 {
+        contact.rounds += 1;
         // Columns for the active nodes that have none yet, in one batch:
         // the solves stream the factor once for all of them.
         contact.batch.clear();

@@ -247,3 +247,31 @@ fn the_tool_stiffness_is_the_derivative_of_the_contact_force() {
     assert!(k[(2, 2)] > 0.0 && (k - k.transpose()).norm() < 1e-9 * k.norm());
     assert!((fd - k[(2, 2)]).abs() <= turning + 1e-4 * k[(2, 2)], "fd {fd} vs K_zz {} (turning {turning})", k[(2, 2)]);
 }
+
+#[test]
+fn a_held_press_finds_its_contact_in_a_round_or_two() {
+    // Regression: each step of a held press began its active set with every
+    // node the unconstrained update sank into the sphere and dropped them
+    // one a round (23 rounds a step here, 120 on the 40,962-node icosphere). The last
+    // step's contact set is the answer of a held press: one round confirms
+    // it, two if a rim node changes.
+    let mesh = volspring::shapes::icosphere(5, 0.05);
+    let zmin = mesh.vertices.iter().map(|v| v.z).fold(f64::MAX, f64::min);
+    let fixed = mesh.vertices.iter().map(|v| [v.z < zmin + 0.01; 3]).collect();
+    let options = ModelOptions { fixed, ..Default::default() };
+    let model = Model::new(mesh, Material::new(3000.0, 0.45, 0.5).unwrap(), options).unwrap();
+    let r = 0.008;
+    let mut state = State::new(&model).unwrap();
+    let settings = ImplicitSettings::realtime();
+    let mut worst_held = 0;
+    for step in 0..200 {
+        let depth = 0.004 * (step as f64 / 50.0).min(1.0);
+        state.set_tool(Some(SphereTool { centre: Vec3::new(0.0, 0.0, 0.05 + r - depth), radius: r })).unwrap();
+        step_implicit(&model, &mut state, 1.0 / 64.0, &settings).unwrap();
+        if step >= 100 {
+            worst_held = worst_held.max(state.contact.rounds);
+        }
+    }
+    assert!(state.contact.nodes.len() > 3, "a 4 mm press touches several nodes: {:?}", state.contact.nodes);
+    assert!(worst_held <= 2, "a held press took {worst_held} active-set rounds a step");
+}
