@@ -57,6 +57,11 @@ pub struct Contact {
     candidates: Vec<usize>,
     cand_normal: Vec<Vec3>,
     cand_gap: Vec<f64>,
+    // With a bulk rank-one: `n_jᵀ (S⁻¹u)_j`, `n_jᵀ (S⁻¹v)_j` of each
+    // candidate, and `1 + vᵀS⁻¹u` (empty without).
+    cand_u_normal: Vec<f64>,
+    cand_v_normal: Vec<f64>,
+    rank_one_denominator: f64,
     active: Vec<usize>,
     lambda: Vec<f64>,
     a: Vec<f64>,
@@ -70,12 +75,26 @@ pub struct Contact {
     good_lambda: Vec<f64>,
 }
 
+/// The bulk's rank-one term of the solved system, `S + u vᵀ` (§8.2): the
+/// contact's columns are those of `S`, and Sherman-Morrison corrects them,
+/// `(S + u vᵀ)⁻¹ e = S⁻¹e - S⁻¹u (S⁻¹v)ᵀe / (1 + vᵀS⁻¹u)` (S symmetric).
+#[derive(Clone, Copy)]
+pub struct RankOne<'a> {
+    /// `S⁻¹ u` (3n).
+    pub s_inv_u: &'a [f64],
+    /// `S⁻¹ v` (3n).
+    pub s_inv_v: &'a [f64],
+    /// `1 + vᵀ S⁻¹ u`.
+    pub denominator: f64,
+}
+
 /// Solves for the contact forces given the unconstrained update `delta`
 /// (3n, m) from the current positions `x`, and adds their response
 /// to `delta`. `column(nodes, out)` must fill `out` (column-major, 3 columns
 /// of length 3n per node, in order) with `S⁻¹ e_{3j+a}` for a = 0, 1, 2 (zero
-/// on fixed dofs); `generation`
-/// changes whenever `S` does. Returns the number of column solves made.
+/// on fixed dofs); `generation` changes whenever `S` does; `rank_one` is
+/// the bulk's term of the system if it has one. Returns the number of
+/// column solves made.
 pub fn solve_contact(
     contact: &mut Contact,
     x: &[Vec3],
@@ -83,6 +102,7 @@ pub fn solve_contact(
     fixed_dof: &[bool],
     delta: &mut [f64],
     generation: u64,
+    rank_one: Option<RankOne<'_>>,
     mut column: impl FnMut(&[usize], &mut [f64]),
 ) -> usize {
     contact.force = Vec3::zeros();
@@ -110,6 +130,9 @@ pub fn solve_contact(
     contact.candidates.clear();
     contact.cand_normal.clear();
     contact.cand_gap.clear();
+    contact.cand_u_normal.clear();
+    contact.cand_v_normal.clear();
+    contact.rank_one_denominator = rank_one.map_or(0.0, |r| r.denominator);
     let r = tool.radius;
     for j in 0..n_surface {
         if (0..3).all(|a| fixed_dof[3 * j + a]) {
@@ -124,6 +147,11 @@ pub fn solve_contact(
             contact.candidates.push(j);
             contact.cand_normal.push(nrm);
             contact.cand_gap.push(gap + nrm.dot(&dj));
+            if let Some(ro) = rank_one {
+                let at = |w: &[f64]| Vec3::new(w[3 * j], w[3 * j + 1], w[3 * j + 2]);
+                contact.cand_u_normal.push(nrm.dot(&at(ro.s_inv_u)));
+                contact.cand_v_normal.push(nrm.dot(&at(ro.s_inv_v)));
+            }
         }
     }
     let m = contact.candidates.len();
@@ -223,7 +251,13 @@ pub fn solve_contact(
         std::mem::swap(&mut contact.active, &mut contact.good);
         std::mem::swap(&mut contact.lambda, &mut contact.good_lambda);
     }
-    // Apply: delta += Σ λ_p S⁻¹(n_p e_p).
+    // Apply: delta += Σ λ_p (S + u vᵀ)⁻¹(n_p e_p).
+    if let Some(ro) = rank_one {
+        let s: f64 = contact.active.iter().enumerate().map(|(p, &cp)| contact.lambda[p] * contact.cand_v_normal[cp]).sum::<f64>() / ro.denominator;
+        for (dv, z) in delta.iter_mut().zip(ro.s_inv_u) {
+            *dv -= s * z;
+        }
+    }
     for (p, &cp) in contact.active.iter().enumerate() {
         let (j, nrm, lam) = (contact.candidates[cp], contact.cand_normal[cp], contact.lambda[p]);
         let col = &contact.columns[contact.slot_of[j] as usize];
@@ -308,6 +342,10 @@ fn response(c: &Contact, p: usize, q: usize) -> f64 {
         for b in 0..3 {
             s += np[a] * nq[b] * col[b * n3 + 3 * jp + a];
         }
+    }
+    if !c.cand_u_normal.is_empty() {
+        // Sherman-Morrison for the bulk's rank-one (`RankOne`).
+        s -= c.cand_u_normal[p] * c.cand_v_normal[q] / c.rank_one_denominator;
     }
     s
 }

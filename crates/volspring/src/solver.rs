@@ -88,6 +88,7 @@ fn factor_system(
     let sc = &mut state.scratch;
     sc.bulk_cache_valid = false;
     sc.system_generation += 1;
+    sc.factor_generation += 1;
     sc.matrix.clear();
     let x: &[Vec3] = if x_at_rest { model.rest_positions() } else { &state.positions };
     let m = &mut sc.matrix;
@@ -205,11 +206,33 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
     }
     let n = model.n_nodes();
     let State { contact, positions, scratch: sc, .. } = state;
-    let mut delta = std::mem::take(&mut sc.rhs);
-    let generation = sc.system_generation;
-    let bulk = model.bulk_modulus > 0.0;
     let mut failure = None;
-    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, |nodes, out| {
+    // The bulk rank-one (§8.2) enters the contact as a correction of the
+    // plain columns `S⁻¹ e`, so that those stay cached across its refreshes
+    // (each refresh re-solved every contact node's columns: a 111-column
+    // solve on the 40,962-node icosphere). It needs `S⁻¹ v`: one solve per
+    // refresh while a tool is out.
+    let bulk = model.bulk_modulus > 0.0;
+    if bulk && sc.bulk_sv_generation != sc.system_generation {
+        let mut sv = std::mem::take(&mut sc.bulk_sv);
+        sv.copy_from_slice(&sc.bulk_v);
+        let tight = match linear {
+            LinearSolver::ConjugateGradient { max_iterations, .. } => {
+                LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) }
+            }
+            direct => direct,
+        };
+        let r = linear_solve(sc, &mut sv, tight);
+        sc.bulk_sv = sv;
+        r?;
+        sc.bulk_sv_generation = sc.system_generation;
+    }
+    let mut delta = std::mem::take(&mut sc.rhs);
+    let generation = sc.factor_generation;
+    let bulk_u = std::mem::take(&mut sc.bulk_u);
+    let bulk_sv = std::mem::take(&mut sc.bulk_sv);
+    let rank_one = bulk.then(|| crate::contact::RankOne { s_inv_u: &bulk_u, s_inv_v: &bulk_sv, denominator: 1.0 + sc.bulk_vz });
+    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, rank_one, |nodes, out| {
         out.iter_mut().for_each(|v| *v = 0.0);
         for (q, &j) in nodes.iter().enumerate() {
             for a in 0..3 {
@@ -230,16 +253,9 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
                 }
             }
         }
-        if bulk {
-            for col in out.chunks_mut(3 * n) {
-                let vy: f64 = sc.bulk_v.iter().zip(col.iter()).map(|(a, b)| a * b).sum();
-                let s = vy / (1.0 + sc.bulk_vz);
-                for (c, z) in col.iter_mut().zip(&sc.bulk_u) {
-                    *c -= s * z;
-                }
-            }
-        }
     });
+    sc.bulk_u = bulk_u;
+    sc.bulk_sv = bulk_sv;
     sc.contact_solves += solves as u64;
     sc.rhs = delta;
     match failure {

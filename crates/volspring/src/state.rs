@@ -56,6 +56,13 @@ pub(crate) struct Scratch {
     pub system_generation: u64,
     /// Contact column solves made so far (§14).
     pub contact_solves: u64,
+    /// Counts factorisations only: the contact's cached columns `S⁻¹ e`
+    /// hold for one (the bulk rank-one is applied to them on the fly, §14).
+    pub factor_generation: u64,
+    /// `S⁻¹ v` of the bulk rank-one (§8.2; 3n), for the contact's
+    /// correction of its columns, and the `system_generation` it is for.
+    pub bulk_sv: Vec<f64>,
+    pub bulk_sv_generation: u64,
 }
 
 impl State {
@@ -102,6 +109,9 @@ impl State {
                 bulk_refreshes: 0,
                 system_generation: 0,
                 contact_solves: 0,
+                factor_generation: 0,
+                bulk_sv: vec![0.0; 3 * n],
+                bulk_sv_generation: u64::MAX,
             },
         })
     }

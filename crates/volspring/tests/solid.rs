@@ -275,3 +275,51 @@ fn a_held_press_finds_its_contact_in_a_round_or_two() {
     assert!(state.contact.nodes.len() > 3, "a 4 mm press touches several nodes: {:?}", state.contact.nodes);
     assert!(worst_held <= 2, "a held press took {worst_held} active-set rounds a step");
 }
+
+#[test]
+fn the_bulk_refreshes_keep_the_contact_columns_and_the_press_settles_to_the_static_one() {
+    // Scheme B's bulk rank-one is refreshed as the surface turns (§8.3);
+    // the contact corrects its cached columns of S by Sherman-Morrison
+    // instead of solving them again at each refresh (§14): a press that
+    // moves solves each node it touches once. Held, it still settles to
+    // the static press.
+    let mesh = volspring::shapes::icosphere(3, 0.05);
+    let zmin = mesh.vertices.iter().map(|v| v.z).fold(f64::MAX, f64::min);
+    let fixed = mesh.vertices.iter().map(|v| [v.z < zmin + 0.01; 3]).collect();
+    // Soft and sagging under its weight, so that the surface turns enough
+    // to refresh the rank-one while pressed (a local press alone moves the
+    // volume gradient by less than the 2% that refreshes it).
+    let options = ModelOptions { fixed, gravity: Vec3::new(0.0, 0.0, -9.81), ..Default::default() };
+    let model = Model::new(mesh, Material::new(300.0, 0.45, 0.5).unwrap(), options).unwrap();
+    assert!(model.bulk_modulus > 0.0);
+    let r = 0.008;
+    let mut sagged = State::new(&model).unwrap();
+    solve_static(&model, &mut sagged, 50, 1e-10).unwrap();
+    let apex = sagged.positions.iter().map(|v| v.z).fold(f64::MIN, f64::max);
+    // It sags while pressed: from rest, the tool placed against the sagged apex.
+    let mut state = State::new(&model).unwrap();
+    let settings = ImplicitSettings::realtime();
+    let mut touched = std::collections::HashSet::new();
+    let (solves0, refreshes0) = (state.contact_solves(), state.bulk_refreshes());
+    for step in 0..8000 {
+        // in over 0.3 s, then 1 mm up and down at 2 Hz, then held from 2 s
+        let t = step as f64 * 1e-3;
+        let wobble = if t < 2.0 { 0.001 * (std::f64::consts::TAU * 2.0 * t).sin().abs() } else { 0.0 };
+        let depth = 0.004 * (t / 0.3).min(1.0) - wobble;
+        state.set_tool(Some(SphereTool { centre: Vec3::new(0.0, 0.0, apex + r - depth), radius: r })).unwrap();
+        step_implicit(&model, &mut state, 1e-3, &settings).unwrap();
+        touched.extend(state.contact.nodes.iter().copied());
+    }
+    let refreshes = state.bulk_refreshes() - refreshes0;
+    assert!(refreshes > 10, "{refreshes} refreshes: the test shows nothing");
+    let solves = state.contact_solves() - solves0;
+    assert!(solves as usize <= touched.len(), "{solves} column solves for {} nodes touched ({refreshes} refreshes)", touched.len());
+    // the static press from the sagged equilibrium (from rest the tool
+    // would start inside the body, §14)
+    let mut stat = sagged;
+    let centre = Vec3::new(0.0, 0.0, apex + r - 0.004);
+    stat.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
+    solve_static(&model, &mut stat, 50, 1e-10).unwrap();
+    let (fs, fd) = (stat.contact.force, state.contact.force);
+    assert!((fs - fd).norm() < 0.01 * fs.norm(), "static {fs:?} vs settled {fd:?} ({refreshes} refreshes, {solves} solves)");
+}
