@@ -14,6 +14,17 @@ use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholes
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 
+/// The fill-reducing order of a factorisation (§8.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FillOrdering {
+    /// faer's approximate minimum degree.
+    MinimumDegree,
+    /// Geometric nested dissection of the nodes (`ordering.rs`).
+    NestedDissection,
+    /// Whichever of the two gives the smaller factor (the default).
+    Smaller,
+}
+
 /// Lower-triangular CSC pattern over 3n degrees of freedom with a block index.
 pub struct BlockMatrix {
     n_dof: usize,
@@ -204,20 +215,41 @@ impl Cholesky {
     /// one whose factor has fewer entries is kept; on meshes of more than a
     /// few thousand nodes that is nested dissection.
     pub fn new(matrix: &BlockMatrix, positions: &[Vec3]) -> Result<Self> {
+        Self::with_ordering(matrix, positions, FillOrdering::Smaller)
+    }
+
+    /// As `new`, with the fill-reducing order given (for benchmarks and
+    /// tests of the orders themselves).
+    pub fn with_ordering(matrix: &BlockMatrix, positions: &[Vec3], ordering: FillOrdering) -> Result<Self> {
         let symbolic_with = |ordering: SymmetricOrdering<'_, usize>| {
             factorize_symbolic_cholesky(matrix.as_faer().symbolic(), Side::Lower, ordering, Default::default())
                 .map_err(|e| Error::Solver(format!("symbolic factorisation failed: {e:?}")))
         };
-        let amd = symbolic_with(SymmetricOrdering::Amd)?;
-        let symbolic = if positions.len() * 3 == matrix.n_dof() && positions.len() > 1 {
+        let dissection = || {
+            if positions.len() * 3 != matrix.n_dof() || positions.len() < 2 {
+                return None;
+            }
             let order = nested_dissection(positions, &matrix.node_neighbours());
             let fwd: Vec<usize> = order.iter().flat_map(|&i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
             let inv = crate::ordering::inverse(&fwd);
-            let perm = PermRef::new_checked(&fwd, &inv, fwd.len());
-            let nd = symbolic_with(SymmetricOrdering::Custom(perm))?;
-            if nd.len_val() < amd.len_val() { nd } else { amd }
-        } else {
-            amd
+            Some(symbolic_with(SymmetricOrdering::Custom(PermRef::new_checked(&fwd, &inv, fwd.len()))))
+        };
+        let symbolic = match ordering {
+            FillOrdering::MinimumDegree => symbolic_with(SymmetricOrdering::Amd)?,
+            FillOrdering::NestedDissection => match dissection() {
+                Some(nd) => nd?,
+                None => symbolic_with(SymmetricOrdering::Amd)?,
+            },
+            FillOrdering::Smaller => {
+                let amd = symbolic_with(SymmetricOrdering::Amd)?;
+                match dissection() {
+                    Some(nd) => {
+                        let nd = nd?;
+                        if nd.len_val() < amd.len_val() { nd } else { amd }
+                    }
+                    None => amd,
+                }
+            }
         };
         let len = symbolic.len_val();
         let req = symbolic
@@ -463,3 +495,4 @@ pub fn pcg(a: &BlockMatrix, precond: &[[f64; 9]], b: &mut [f64], s: &mut CgScrat
     b.copy_from_slice(&s.x);
     Ok(())
 }
+
