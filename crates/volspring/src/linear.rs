@@ -206,6 +206,24 @@ pub struct Cholesky {
     solve_mem: MemBuffer,
     factored: bool,
     single: bool,
+    /// The supernodes' layout for the one-column single-precision solve
+    /// (`solve_single`), empty when faer chose a simplicial factor.
+    supernodes: Vec<Supernode>,
+    patterns: Vec<u32>,
+    perm_fwd: Vec<u32>,
+    work: Vec<f32>,
+    gather: Vec<f32>,
+}
+
+/// One supernode of the factor: columns `start..start + ncols` (permuted
+/// order), its `L` block column-major at `value` with `ncols + pattern_len`
+/// rows, the rows below its diagonal block at `patterns[pattern..]`.
+struct Supernode {
+    start: usize,
+    ncols: usize,
+    value: usize,
+    pattern: usize,
+    pattern_len: usize,
 }
 
 impl Cholesky {
@@ -259,7 +277,13 @@ impl Cholesky {
         let solve_req =
             symbolic.solve_in_place_scratch::<f64>(3, Par::Seq).or(symbolic.solve_in_place_scratch::<f32>(3, Par::Seq));
         let solve_mem = MemBuffer::new(solve_req);
+        let (supernodes, patterns, perm_fwd, widest) = supernode_layout(&symbolic);
         Ok(Cholesky {
+            supernodes,
+            patterns,
+            perm_fwd,
+            work: vec![0.0; matrix.n_dof()],
+            gather: vec![0.0; widest],
             symbolic,
             l_values: vec![0.0; len],
             l_values32: vec![0.0; len],
@@ -293,6 +317,10 @@ impl Cholesky {
 
     /// Solves A x = b in place.
     pub fn solve(&mut self, b: &mut [f64]) {
+        if self.single && !self.supernodes.is_empty() {
+            self.solve_single(b);
+            return;
+        }
         let n = b.len();
         self.rhs64[..n].copy_from_slice(b);
         self.solve_buffer(n, 1);
@@ -359,9 +387,150 @@ impl Cholesky {
         }
     }
 
+    /// The one-column solve of a single-precision supernodal factor, the
+    /// real-time step's (§8.3). faer's general solve ran at about 7 GB/s of
+    /// factor here, half what one core streams: this one reads each column
+    /// of `L` once per pass as a contiguous slice, accumulates the updates
+    /// below a supernode's diagonal block in a dense buffer (forward) or
+    /// gathers them once (backward), so its inner loops are unit-stride.
+    fn solve_single(&mut self, b: &mut [f64]) {
+        let parts = SolveParts {
+            l: &self.l_values32,
+            supernodes: &self.supernodes,
+            patterns: &self.patterns,
+            perm_fwd: &self.perm_fwd,
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were detected on this CPU just above.
+            unsafe { solve_single_avx2(&parts, &mut self.work, &mut self.gather, b) };
+            return;
+        }
+        solve_single_in(&parts, &mut self.work, &mut self.gather, b);
+    }
+
     pub fn factor_nnz(&self) -> usize {
         self.l_values.len()
     }
+}
+
+
+/// What the one-column solve reads of a factor.
+struct SolveParts<'a> {
+    l: &'a [f32],
+    supernodes: &'a [Supernode],
+    patterns: &'a [u32],
+    perm_fwd: &'a [u32],
+}
+
+/// `solve_single_in` compiled for AVX2 and FMA (chosen at run time).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn solve_single_avx2(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b: &mut [f64]) {
+    solve_single_in(parts, x, gather, b)
+}
+
+/// `A x = b` in place through the supernodal single-precision factor:
+/// `x` (the permuted work vector, length n) and `gather` (the longest
+/// pattern) are scratch.
+#[inline(always)]
+fn solve_single_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b: &mut [f64]) {
+    let l = parts.l;
+    for (xi, &f) in x.iter_mut().zip(parts.perm_fwd.iter()) {
+        *xi = b[f as usize] as f32;
+    }
+    // L y = P b
+    for sn in parts.supernodes.iter() {
+        let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
+        let pattern = &parts.patterns[sn.pattern..sn.pattern + sn.pattern_len];
+        let below = &mut gather[..sn.pattern_len];
+        below.iter_mut().for_each(|v| *v = 0.0);
+        for j in 0..w {
+            let col = &l[sn.value + j * rows..sn.value + (j + 1) * rows];
+            let xj = x[c0 + j] / col[j];
+            x[c0 + j] = xj;
+            for (xi, &v) in x[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..w]) {
+                *xi -= v * xj;
+            }
+            for (t, &v) in below.iter_mut().zip(&col[w..]) {
+                *t += v * xj;
+            }
+        }
+        for (&r, &t) in pattern.iter().zip(below.iter()) {
+            x[r as usize] -= t;
+        }
+    }
+    // Lᵀ z = y
+    for sn in parts.supernodes.iter().rev() {
+        let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
+        let pattern = &parts.patterns[sn.pattern..sn.pattern + sn.pattern_len];
+        let below = &mut gather[..sn.pattern_len];
+        for (g, &r) in below.iter_mut().zip(pattern) {
+            *g = x[r as usize];
+        }
+        for j in (0..w).rev() {
+            let col = &l[sn.value + j * rows..sn.value + (j + 1) * rows];
+            let sum = dot32(&col[w..], below) + dot32(&col[j + 1..w], &x[c0 + j + 1..c0 + w]);
+            x[c0 + j] = (x[c0 + j] - sum) / col[j];
+        }
+    }
+    for (xi, &f) in x.iter().zip(parts.perm_fwd.iter()) {
+        b[f as usize] = *xi as f64;
+    }
+}
+
+/// `Σ a_k b_k` in eight independent lanes (so that it vectorises without
+/// reassociating one running sum). Inlined into its callers so that it
+/// takes their target features.
+#[inline(always)]
+fn dot32(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// The supernodes of a supernodal symbolic factor (empty for a simplicial
+/// one), the rows below their diagonal blocks, the order's forward array
+/// (identity without one) and the longest such row list.
+fn supernode_layout(symbolic: &SymbolicCholesky<usize>) -> (Vec<Supernode>, Vec<u32>, Vec<u32>, usize) {
+    use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+    let n = symbolic.nrows();
+    let perm_fwd: Vec<u32> = match symbolic.perm() {
+        Some(p) => p.arrays().0.iter().map(|&i| i as u32).collect(),
+        None => (0..n as u32).collect(),
+    };
+    let SymbolicCholeskyRaw::Supernodal(sym) = symbolic.raw() else {
+        return (Vec::new(), Vec::new(), perm_fwd, 0);
+    };
+    let values = vec![0.0f32; sym.len_val()];
+    let llt = faer::sparse::linalg::cholesky::supernodal::SupernodalLltRef::new(sym, &values);
+    let (mut supernodes, mut patterns, mut widest) = (Vec::with_capacity(sym.n_supernodes()), Vec::new(), 0);
+    for s in 0..sym.n_supernodes() {
+        let node = llt.supernode(s);
+        let pattern = node.pattern();
+        let ncols = node.val().ncols();
+        supernodes.push(Supernode {
+            start: node.start(),
+            ncols,
+            value: sym.col_ptr_for_val()[s],
+            pattern: patterns.len(),
+            pattern_len: pattern.len(),
+        });
+        debug_assert_eq!(node.val().nrows(), ncols + pattern.len());
+        patterns.extend(pattern.iter().map(|&r| r as u32));
+        widest = widest.max(pattern.len());
+    }
+    (supernodes, patterns, perm_fwd, widest)
 }
 
 fn factor_into<T: faer::traits::ComplexField>(
@@ -496,3 +665,68 @@ pub fn pcg(a: &BlockMatrix, precond: &[[f64; 9]], b: &mut [f64], s: &mut CgScrat
     Ok(())
 }
 
+
+#[cfg(test)]
+mod solve_tests {
+    use super::*;
+
+    /// A graph Laplacian ⊗ I₃ of the icosphere plus a diagonal shift and a
+    /// coupling between the axes: symmetric positive definite, supernodal.
+    fn sphere_system(subdivisions: usize) -> (BlockMatrix, Vec<Vec3>) {
+        let mesh = crate::shapes::icosphere(subdivisions, 0.05);
+        let n = mesh.vertices.len();
+        let mut nb = vec![Vec::new(); n];
+        for t in &mesh.triangles {
+            for a in 0..3 {
+                let (i, j) = (t[a], t[(a + 1) % 3]);
+                nb[i].push(j);
+                nb[j].push(i);
+            }
+        }
+        let mut fixed = vec![false; 3 * n];
+        fixed[0] = true;
+        let mut m = BlockMatrix::new(&nb, &fixed);
+        let coupling = Mat3::new(0.0, 0.3, 0.1, 0.3, 0.0, -0.2, 0.1, -0.2, 0.0);
+        for i in 0..n {
+            let mut deg = 0.0;
+            for &j in nb[i].iter().filter(|&&j| j != i) {
+                m.add_block(i, j, &(-Mat3::identity() * (1.0 + (i + j) as f64 % 3.0)));
+                deg += 1.0 + (i + j) as f64 % 3.0;
+            }
+            // diagonally dominant by 0.01 - 0.005 |coupling| > 0: positive definite
+            m.add_block(i, i, &(Mat3::identity() * (deg + 0.01) + coupling * 0.005));
+        }
+        m.apply_fixed();
+        (m, mesh.vertices)
+    }
+
+    #[test]
+    fn the_one_column_single_precision_solve_is_the_general_one() {
+        for sub in [3, 4] {
+            let (m, p) = sphere_system(sub);
+            let mut chol = Cholesky::new(&m, &p).unwrap();
+            assert!(!chol.supernodes.is_empty(), "the test wants a supernodal factor");
+            chol.factor(&m, true).unwrap();
+            let b: Vec<f64> = (0..m.n_dof()).map(|d| ((d * 7919) % 13) as f64 - 6.0).collect();
+            let mut ours = b.clone();
+            chol.solve_single(&mut ours);
+            let mut faers = b.clone();
+            let n = faers.len();
+            chol.rhs64[..n].copy_from_slice(&faers);
+            chol.solve_buffer(n, 1);
+            faers.copy_from_slice(&chol.rhs64[..n]);
+            let scale = faers.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let worst = ours.iter().zip(&faers).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+            // both are single precision: they agree to its rounding times the
+            // condition (the residual check below is the physics-free one)
+            assert!(worst <= 1e-3 * scale, "subdivisions {sub}: {worst} of {scale}");
+            let mut r = vec![0.0; n];
+            m.mul(&ours, &mut r);
+            let res = r.iter().zip(&b).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+            let mut r2 = vec![0.0; n];
+            m.mul(&faers, &mut r2);
+            let res_faer = r2.iter().zip(&b).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+            assert!(res <= 2.0 * res_faer + 1e-12, "residual {res} vs faer's {res_faer}");
+        }
+    }
+}
