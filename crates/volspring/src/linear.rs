@@ -213,6 +213,31 @@ pub struct Cholesky {
     perm_fwd: Vec<u32>,
     work: Vec<f32>,
     gather: Vec<f32>,
+    /// The contact's sparse columns `L⁻¹ P e` (§14), valid for one factor.
+    paths: PathCache,
+}
+
+/// Per node `j` of the contact, `W_j = L⁻¹ P [e_3j e_3j+1 e_3j+2]` (fixed
+/// dofs' columns zero) on the supernodes where it is not zero: the path
+/// from `j`'s supernode to the root of the elimination tree. Then
+/// `[S⁻¹]_ij = W_iᵀ W_j` (over the paths' common part) and
+/// `S⁻¹ Σ_j E_j f_j = Pᵀ L⁻ᵀ Σ_j W_j f_j` (one backward pass).
+#[derive(Default)]
+struct PathCache {
+    parent: Vec<u32>,
+    col_supernode: Vec<u32>,
+    perm_inv: Vec<u32>,
+    slot_of: Vec<u32>,
+    /// Per slot: its range in `path_supernode` / `path_value`.
+    slots: Vec<(usize, usize)>,
+    path_supernode: Vec<u32>,
+    /// Offset in `values` of the supernode's `ncols × 3` block (column-major).
+    path_value: Vec<usize>,
+    values: Vec<f32>,
+    pairs: std::collections::HashMap<(u32, u32), Mat3>,
+    x3: Vec<f32>,
+    y: Vec<f32>,
+    collect: Vec<u32>,
 }
 
 /// One supernode of the factor: columns `start..start + ncols` (permuted
@@ -284,6 +309,7 @@ impl Cholesky {
             perm_fwd,
             work: vec![0.0; matrix.n_dof()],
             gather: vec![0.0; widest],
+            paths: PathCache::default(),
             symbolic,
             l_values: vec![0.0; len],
             l_values32: vec![0.0; len],
@@ -301,6 +327,12 @@ impl Cholesky {
     /// `single` keeps the factor in single precision.
     pub fn factor(&mut self, matrix: &BlockMatrix, single: bool) -> Result<()> {
         self.factored = false;
+        self.paths.slots.clear();
+        self.paths.path_supernode.clear();
+        self.paths.path_value.clear();
+        self.paths.values.clear();
+        self.paths.pairs.clear();
+        self.paths.slot_of.iter_mut().for_each(|s| *s = u32::MAX);
         if single {
             for (d, s) in self.values32.iter_mut().zip(&matrix.values) {
                 *d = *s as f32;
@@ -409,6 +441,151 @@ impl Cholesky {
         solve_single_in(&parts, &mut self.work, &mut self.gather, b);
     }
 
+    /// Whether the contact's columns come from the factor's paths (a
+    /// single-precision supernodal factor) rather than from full solves.
+    pub fn has_paths(&self) -> bool {
+        self.factored && self.single && !self.supernodes.is_empty()
+    }
+
+    /// Computes `W_j` (see `PathCache`) for those of `nodes` that have none
+    /// for this factor; returns how many it computed. Needs `has_paths`.
+    pub fn prepare_paths(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
+        let n_dof = self.work.len();
+        let pc = &mut self.paths;
+        if pc.parent.is_empty() {
+            let mut col_supernode = vec![0u32; n_dof];
+            for (k, sn) in self.supernodes.iter().enumerate() {
+                col_supernode[sn.start..sn.start + sn.ncols].iter_mut().for_each(|c| *c = k as u32);
+            }
+            pc.parent = self
+                .supernodes
+                .iter()
+                .map(|sn| if sn.pattern_len > 0 { col_supernode[self.patterns[sn.pattern] as usize] } else { u32::MAX })
+                .collect();
+            pc.col_supernode = col_supernode;
+            pc.perm_inv = vec![0; n_dof];
+            for (i, &f) in self.perm_fwd.iter().enumerate() {
+                pc.perm_inv[f as usize] = i as u32;
+            }
+            pc.x3 = vec![0.0; 3 * n_dof];
+            pc.y = vec![0.0; n_dof];
+        }
+        if pc.slot_of.len() != n_dof / 3 {
+            pc.slot_of = vec![u32::MAX; n_dof / 3];
+        }
+        let mut made = 0;
+        for &j in nodes {
+            if pc.slot_of[j] != u32::MAX {
+                continue;
+            }
+            made += 1;
+            // The union of the free dofs' paths, ascending (a parent's index
+            // is above its children's).
+            pc.collect.clear();
+            for a in 0..3 {
+                let d = 3 * j + a;
+                if fixed_dof[d] {
+                    continue;
+                }
+                let i = pc.perm_inv[d] as usize;
+                pc.x3[a * n_dof + i] = 1.0;
+                let mut s = pc.col_supernode[i];
+                while s != u32::MAX && !pc.collect.contains(&s) {
+                    pc.collect.push(s);
+                    s = pc.parent[s as usize];
+                }
+            }
+            pc.collect.sort_unstable();
+            let first = pc.path_supernode.len();
+            for &s in &pc.collect {
+                let sn = &self.supernodes[s as usize];
+                let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
+                let pattern = &self.patterns[sn.pattern..sn.pattern + sn.pattern_len];
+                for a in 0..3 {
+                    let x = &mut pc.x3[a * n_dof..(a + 1) * n_dof];
+                    let below = &mut self.gather[..sn.pattern_len];
+                    forward_supernode(&self.l_values32[sn.value..sn.value + rows * w], w, c0, x, below);
+                    for (&r, &t) in pattern.iter().zip(below.iter()) {
+                        x[r as usize] -= t;
+                    }
+                }
+                pc.path_supernode.push(s);
+                pc.path_value.push(pc.values.len());
+                for a in 0..3 {
+                    let x = &mut pc.x3[a * n_dof..(a + 1) * n_dof];
+                    pc.values.extend_from_slice(&x[c0..c0 + w]);
+                    // every row this column touched lies on the path: clear as we go
+                    x[c0..c0 + w].iter_mut().for_each(|v| *v = 0.0);
+                }
+            }
+            pc.slot_of[j] = pc.slots.len() as u32;
+            pc.slots.push((first, pc.path_supernode.len() - first));
+        }
+        made
+    }
+
+    /// `[S⁻¹]_ij`, the 3×3 block between prepared nodes i and j (m/N).
+    pub fn path_block(&mut self, i: usize, j: usize) -> Mat3 {
+        let pc = &mut self.paths;
+        let (si, sj) = (pc.slot_of[i], pc.slot_of[j]);
+        let key = (si.min(sj), si.max(sj));
+        if let Some(b) = pc.pairs.get(&key) {
+            return if si <= sj { *b } else { b.transpose() };
+        }
+        let ((fa, la), (fb, lb)) = (pc.slots[key.0 as usize], pc.slots[key.1 as usize]);
+        let (mut p, mut q) = (fa, fb);
+        let mut out = Mat3::zeros();
+        while p < fa + la && q < fb + lb {
+            let (spn, sqn) = (pc.path_supernode[p], pc.path_supernode[q]);
+            if spn < sqn {
+                p += 1;
+            } else if sqn < spn {
+                q += 1;
+            } else {
+                let w = self.supernodes[spn as usize].ncols;
+                let (vp, vq) = (pc.path_value[p], pc.path_value[q]);
+                for a in 0..3 {
+                    for b in 0..3 {
+                        let x = &pc.values[vp + a * w..vp + (a + 1) * w];
+                        let y = &pc.values[vq + b * w..vq + (b + 1) * w];
+                        out[(a, b)] += x.iter().zip(y).map(|(u, v)| (*u as f64) * (*v as f64)).sum::<f64>();
+                    }
+                }
+                p += 1;
+                q += 1;
+            }
+        }
+        pc.pairs.insert(key, out);
+        if si <= sj { out } else { out.transpose() }
+    }
+
+    /// `out = S⁻¹ Σ_q E_q f_q` (3n, m) for forces `forces[q]` (N) on the
+    /// prepared `nodes`: the paths' sum, then one backward pass.
+    pub fn path_response(&mut self, nodes: &[usize], forces: &[Vec3], out: &mut [f64]) {
+        let pc = &mut self.paths;
+        pc.y.iter_mut().for_each(|v| *v = 0.0);
+        for (&j, f) in nodes.iter().zip(forces) {
+            let (first, len) = pc.slots[pc.slot_of[j] as usize];
+            for e in first..first + len {
+                let sn = &self.supernodes[pc.path_supernode[e] as usize];
+                let (w, c0, v0) = (sn.ncols, sn.start, pc.path_value[e]);
+                for a in 0..3 {
+                    let fa = f[a] as f32;
+                    if fa != 0.0 {
+                        for (y, &v) in pc.y[c0..c0 + w].iter_mut().zip(&pc.values[v0 + a * w..v0 + (a + 1) * w]) {
+                            *y += fa * v;
+                        }
+                    }
+                }
+            }
+        }
+        let parts = SolveParts { l: &self.l_values32, supernodes: &self.supernodes, patterns: &self.patterns, perm_fwd: &self.perm_fwd };
+        backward_dispatch(&parts, &mut pc.y, &mut self.gather);
+        for (yi, &f) in pc.y.iter().zip(self.perm_fwd.iter()) {
+            out[f as usize] = *yi as f64;
+        }
+    }
+
     pub fn factor_nnz(&self) -> usize {
         self.l_values.len()
     }
@@ -435,32 +612,49 @@ unsafe fn solve_single_avx2(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut 
 /// pattern) are scratch.
 #[inline(always)]
 fn solve_single_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b: &mut [f64]) {
-    let l = parts.l;
     for (xi, &f) in x.iter_mut().zip(parts.perm_fwd.iter()) {
         *xi = b[f as usize] as f32;
     }
     // L y = P b
     for sn in parts.supernodes.iter() {
-        let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
+        let rows = sn.ncols + sn.pattern_len;
         let pattern = &parts.patterns[sn.pattern..sn.pattern + sn.pattern_len];
         let below = &mut gather[..sn.pattern_len];
-        below.iter_mut().for_each(|v| *v = 0.0);
-        for j in 0..w {
-            let col = &l[sn.value + j * rows..sn.value + (j + 1) * rows];
-            let xj = x[c0 + j] / col[j];
-            x[c0 + j] = xj;
-            for (xi, &v) in x[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..w]) {
-                *xi -= v * xj;
-            }
-            for (t, &v) in below.iter_mut().zip(&col[w..]) {
-                *t += v * xj;
-            }
-        }
+        forward_supernode(&parts.l[sn.value..sn.value + rows * sn.ncols], sn.ncols, sn.start, x, below);
         for (&r, &t) in pattern.iter().zip(below.iter()) {
             x[r as usize] -= t;
         }
     }
-    // Lᵀ z = y
+    backward_in(parts, x, gather);
+    for (xi, &f) in x.iter().zip(parts.perm_fwd.iter()) {
+        b[f as usize] = *xi as f64;
+    }
+}
+
+/// One supernode of the forward pass: solves its diagonal block for its
+/// columns of `x` and leaves in `below` what its rows below the block
+/// must subtract (zeroed here first).
+#[inline(always)]
+fn forward_supernode(l: &[f32], w: usize, c0: usize, x: &mut [f32], below: &mut [f32]) {
+    let rows = l.len() / w.max(1);
+    below.iter_mut().for_each(|v| *v = 0.0);
+    for j in 0..w {
+        let col = &l[j * rows..(j + 1) * rows];
+        let xj = x[c0 + j] / col[j];
+        x[c0 + j] = xj;
+        for (xi, &v) in x[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..w]) {
+            *xi -= v * xj;
+        }
+        for (t, &v) in below.iter_mut().zip(&col[w..]) {
+            *t += v * xj;
+        }
+    }
+}
+
+/// `Lᵀ z = y` in place in `x` (permuted).
+#[inline(always)]
+fn backward_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32]) {
+    let l = parts.l;
     for sn in parts.supernodes.iter().rev() {
         let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
         let pattern = &parts.patterns[sn.pattern..sn.pattern + sn.pattern_len];
@@ -474,9 +668,22 @@ fn solve_single_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b:
             x[c0 + j] = (x[c0 + j] - sum) / col[j];
         }
     }
-    for (xi, &f) in x.iter().zip(parts.perm_fwd.iter()) {
-        b[f as usize] = *xi as f64;
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn backward_avx2(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32]) {
+    backward_in(parts, x, gather)
+}
+
+fn backward_dispatch(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the features were detected on this CPU just above.
+        unsafe { backward_avx2(parts, x, gather) };
+        return;
     }
+    backward_in(parts, x, gather)
 }
 
 /// `Σ a_k b_k` in eight independent lanes (so that it vectorises without
@@ -672,6 +879,10 @@ mod solve_tests {
 
     /// A graph Laplacian ⊗ I₃ of the icosphere plus a diagonal shift and a
     /// coupling between the axes: symmetric positive definite, supernodal.
+    pub(super) fn sphere_system_for_paths(subdivisions: usize) -> (BlockMatrix, Vec<Vec3>) {
+        sphere_system(subdivisions)
+    }
+
     fn sphere_system(subdivisions: usize) -> (BlockMatrix, Vec<Vec3>) {
         let mesh = crate::shapes::icosphere(subdivisions, 0.05);
         let n = mesh.vertices.len();
@@ -728,5 +939,62 @@ mod solve_tests {
             let res_faer = r2.iter().zip(&b).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
             assert!(res <= 2.0 * res_faer + 1e-12, "residual {res} vs faer's {res_faer}");
         }
+    }
+}
+
+#[cfg(test)]
+mod path_tests {
+    use super::*;
+
+    #[test]
+    fn the_paths_give_the_blocks_and_responses_of_full_solves() {
+        let (m, p) = super::solve_tests::sphere_system_for_paths(4);
+        let n = p.len();
+        let fixed: Vec<bool> = (0..3 * n).map(|d| d == 0).collect();
+        let mut chol = Cholesky::new(&m, &p).unwrap();
+        chol.factor(&m, true).unwrap();
+        assert!(chol.has_paths());
+        let nodes = [0usize, 5, 17, 400, 401, 2000];
+        assert_eq!(chol.prepare_paths(&nodes, &fixed), nodes.len());
+        assert_eq!(chol.prepare_paths(&nodes[..2], &fixed), 0, "cached");
+        // full columns by the general solve
+        let mut cols = vec![0.0; 3 * n * 3 * nodes.len()];
+        for (q, &j) in nodes.iter().enumerate() {
+            for a in 0..3 {
+                if !fixed[3 * j + a] {
+                    cols[(3 * q + a) * 3 * n + 3 * j + a] = 1.0;
+                }
+            }
+        }
+        chol.solve_columns(&mut cols, 3 * nodes.len());
+        let scale = cols.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for (qi, &i) in nodes.iter().enumerate() {
+            for (qj, &j) in nodes.iter().enumerate() {
+                let b = chol.path_block(i, j);
+                for a in 0..3 {
+                    for c in 0..3 {
+                        let full = cols[(3 * qj + c) * 3 * n + 3 * i + a];
+                        let _ = qi;
+                        assert!((b[(a, c)] - full).abs() <= 1e-4 * scale, "block ({i},{j})[{a}{c}]: {} vs {full}", b[(a, c)]);
+                    }
+                }
+            }
+        }
+        let forces = [Vec3::new(0.1, -0.2, 0.3), Vec3::new(0.0, 0.0, 1.0), Vec3::new(-1.0, 0.5, 0.0),
+                      Vec3::new(0.2, 0.2, 0.2), Vec3::zeros(), Vec3::new(0.0, 1.0, 0.0)];
+        let mut out = vec![0.0; 3 * n];
+        chol.path_response(&nodes, &forces, &mut out);
+        let mut rhs = vec![0.0; 3 * n];
+        for (&j, f) in nodes.iter().zip(&forces) {
+            for a in 0..3 {
+                if !fixed[3 * j + a] {
+                    rhs[3 * j + a] += f[a];
+                }
+            }
+        }
+        chol.solve(&mut rhs);
+        let scale = rhs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let worst = out.iter().zip(&rhs).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+        assert!(worst <= 1e-4 * scale, "response {worst} of {scale}");
     }
 }
