@@ -47,12 +47,6 @@ pub struct Contact {
     /// Active-set rounds the last solve took (each a k×k capacitance and
     /// its Cholesky).
     pub rounds: usize,
-    // Cached columns S⁻¹ e_{3j+a} (a = 0, 1, 2) of a node, 3 × 3n values,
-    // valid for one factorisation (`generation`).
-    slot_of: Vec<u32>,
-    slot_node: Vec<usize>,
-    columns: Vec<Vec<f64>>,
-    generation: u64,
     // Complementarity scratch.
     candidates: Vec<usize>,
     cand_normal: Vec<Vec3>,
@@ -68,7 +62,11 @@ pub struct Contact {
     l: Vec<f64>,
     gap_now: Vec<f64>,
     batch: Vec<usize>,
-    batch_columns: Vec<f64>,
+    active_forces: Vec<Vec3>,
+    /// `S⁻¹` times the active forces (3n), the contact's response.
+    response: Vec<f64>,
+    /// Whether `a` is the capacitance of the final active set.
+    a_final: bool,
     previous: Vec<usize>,
     // The last active set whose forces all pushed, and those forces.
     good: Vec<usize>,
@@ -88,22 +86,108 @@ pub struct RankOne<'a> {
     pub denominator: f64,
 }
 
+/// What the contact solve needs of the tissue's compliance `S⁻¹` (§14),
+/// however it is obtained: from full column solves (`Columns`) or from the
+/// factor's sparse paths (`linear::Cholesky::prepare_paths`).
+pub trait Compliance {
+    /// Makes `block` and `response` ready for `nodes`; returns how many
+    /// nodes needed a solve.
+    fn prepare(&mut self, nodes: &[usize]) -> usize;
+    /// `[S⁻¹]_ij`, the 3×3 block between prepared nodes `i` and `j` (m/N).
+    fn block(&mut self, i: usize, j: usize) -> Mat3;
+    /// `out = S⁻¹ Σ_q E_q f_q` (3n, m): the motion under forces `forces[q]`
+    /// (N) on the prepared `nodes[q]`.
+    fn response(&mut self, nodes: &[usize], forces: &[Vec3], out: &mut [f64]);
+}
+
+/// Full columns `S⁻¹ e_{3j+a}` (a = 0, 1, 2) of contact nodes, 3 × 3n
+/// values a node, cached for one factorisation (`generation`).
+#[derive(Default)]
+pub struct ColumnStore {
+    slot_of: Vec<u32>,
+    columns: Vec<Vec<f64>>,
+    used: usize,
+    generation: u64,
+    batch: Vec<usize>,
+    batch_columns: Vec<f64>,
+}
+
+/// A `Compliance` from full columns: `solve(nodes, out)` fills `out`
+/// (column-major, 3 columns of length 3n per node, in order) with
+/// `S⁻¹ e_{3j+a}` (zero on fixed dofs).
+pub struct Columns<'a, F: FnMut(&[usize], &mut [f64])> {
+    store: &'a mut ColumnStore,
+    solve: F,
+    n_dof: usize,
+}
+
+impl<'a, F: FnMut(&[usize], &mut [f64])> Columns<'a, F> {
+    /// The store's columns if they are of `generation`, else none.
+    pub fn new(store: &'a mut ColumnStore, generation: u64, n_dof: usize, solve: F) -> Self {
+        if store.slot_of.len() != n_dof / 3 || store.generation != generation {
+            store.slot_of.clear();
+            store.slot_of.resize(n_dof / 3, u32::MAX);
+            store.used = 0;
+            store.generation = generation;
+        }
+        Columns { store, solve, n_dof }
+    }
+}
+
+impl<F: FnMut(&[usize], &mut [f64])> Compliance for Columns<'_, F> {
+    fn prepare(&mut self, nodes: &[usize]) -> usize {
+        let n3 = self.n_dof;
+        let st = &mut *self.store;
+        st.batch.clear();
+        st.batch.extend(nodes.iter().copied().filter(|&j| st.slot_of[j] == u32::MAX));
+        let b = st.batch.len();
+        if b == 0 {
+            return 0;
+        }
+        st.batch_columns.resize(3 * n3 * b, 0.0);
+        (self.solve)(&st.batch, &mut st.batch_columns[..3 * n3 * b]);
+        for (q, &j) in st.batch.iter().enumerate() {
+            if st.columns.len() <= st.used {
+                st.columns.push(vec![0.0; 3 * n3]);
+            }
+            st.columns[st.used].copy_from_slice(&st.batch_columns[3 * n3 * q..3 * n3 * (q + 1)]);
+            st.slot_of[j] = st.used as u32;
+            st.used += 1;
+        }
+        b
+    }
+
+    fn block(&mut self, i: usize, j: usize) -> Mat3 {
+        let col = &self.store.columns[self.store.slot_of[j] as usize];
+        let n3 = self.n_dof;
+        Mat3::from_fn(|a, b| col[b * n3 + 3 * i + a])
+    }
+
+    fn response(&mut self, nodes: &[usize], forces: &[Vec3], out: &mut [f64]) {
+        let n3 = self.n_dof;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for (&j, f) in nodes.iter().zip(forces) {
+            let col = &self.store.columns[self.store.slot_of[j] as usize];
+            for (d, o) in out.iter_mut().enumerate() {
+                *o += f.x * col[d] + f.y * col[n3 + d] + f.z * col[2 * n3 + d];
+            }
+        }
+    }
+}
+
 /// Solves for the contact forces given the unconstrained update `delta`
 /// (3n, m) from the current positions `x`, and adds their response
-/// to `delta`. `column(nodes, out)` must fill `out` (column-major, 3 columns
-/// of length 3n per node, in order) with `S⁻¹ e_{3j+a}` for a = 0, 1, 2 (zero
-/// on fixed dofs); `generation` changes whenever `S` does; `rank_one` is
-/// the bulk's term of the system if it has one. Returns the number of
-/// column solves made.
+/// to `delta`, with `compliance` the system's `S⁻¹` and `rank_one` the
+/// bulk's term of the system if it has one. Returns the number of nodes
+/// whose compliance needed a solve.
 pub fn solve_contact(
     contact: &mut Contact,
     x: &[Vec3],
     n_surface: usize,
     fixed_dof: &[bool],
     delta: &mut [f64],
-    generation: u64,
     rank_one: Option<RankOne<'_>>,
-    mut column: impl FnMut(&[usize], &mut [f64]),
+    compliance: &mut dyn Compliance,
 ) -> usize {
     contact.force = Vec3::zeros();
     // The last solve's contact nodes start the next one active: a rim node
@@ -115,13 +199,7 @@ pub fn solve_contact(
     let Some(tool) = contact.tool else {
         return 0;
     };
-    let n = x.len();
-    if contact.slot_of.len() != n || contact.generation != generation {
-        contact.slot_of.clear();
-        contact.slot_of.resize(n, u32::MAX);
-        contact.slot_node.clear();
-        contact.generation = generation;
-    }
+    contact.a_final = false;
     // Candidates: free surface nodes whose prediction is near the sphere.
     // The constraint is linearised about the current positions,
     // `g_j ≈ |x_j - c| - R + n_jᵀ Δ_j` with `n_j = (x_j - c)/|x_j - c|`, so
@@ -177,38 +255,20 @@ pub fn solve_contact(
         contact.active.extend((0..m).filter(|&c| contact.cand_gap[c] < 0.0));
     }
     contact.gap_now.resize(m, 0.0);
+    contact.response.resize(3 * x.len(), 0.0);
     contact.good.clear();
     contact.good_lambda.clear();
     let mut converged = false;
     contact.rounds = 0;
     for _round in 0..4 * m + 8 {
         contact.rounds += 1;
-        // Columns for the active nodes that have none yet, in one batch:
-        // the solves stream the factor once for all of them.
+        // Compliance for the active nodes that have none yet, in one batch.
         contact.batch.clear();
-        for &c in &contact.active {
-            let j = contact.candidates[c];
-            if contact.slot_of[j] == u32::MAX {
-                contact.batch.push(j);
-            }
-        }
-        if !contact.batch.is_empty() {
-            let b = contact.batch.len();
-            contact.batch_columns.resize(9 * n * b, 0.0);
-            column(&contact.batch, &mut contact.batch_columns[..9 * n * b]);
-            solves += b;
-            for (q, &j) in contact.batch.iter().enumerate() {
-                let s = contact.slot_node.len();
-                if contact.columns.len() <= s {
-                    contact.columns.push(vec![0.0; 9 * n]);
-                }
-                contact.columns[s].copy_from_slice(&contact.batch_columns[9 * n * q..9 * n * (q + 1)]);
-                contact.slot_of[j] = s as u32;
-                contact.slot_node.push(j);
-            }
-        }
+        let batch = &mut contact.batch;
+        batch.extend(contact.active.iter().map(|&c| contact.candidates[c]));
+        solves += compliance.prepare(batch);
         // Capacitance matrix over the active set, then λ by Cholesky.
-        let k = fill_capacitance(contact);
+        let k = fill_capacitance(contact, compliance);
         for (p, &cp) in contact.active.iter().enumerate() {
             contact.lambda[p] = -contact.cand_gap[cp];
         }
@@ -226,12 +286,16 @@ pub fn solve_contact(
         contact.good.extend_from_slice(&contact.active);
         contact.good_lambda.clear();
         contact.good_lambda.extend_from_slice(&contact.lambda);
-        // Add every violated node at once (their columns come in one batch).
+        // The motion under these forces everywhere, and every node it
+        // leaves inside the sphere is added at once.
+        let s_bulk = respond(contact, rank_one, compliance);
         let before = contact.active.len();
         for c in 0..m {
-            let mut g = contact.cand_gap[c];
-            for (p, &cp) in contact.active[..before].iter().enumerate() {
-                g += response(contact, c, cp) * contact.lambda[p];
+            let j = contact.candidates[c];
+            let r = Vec3::new(contact.response[3 * j], contact.response[3 * j + 1], contact.response[3 * j + 2]);
+            let mut g = contact.cand_gap[c] + contact.cand_normal[c].dot(&r);
+            if !contact.cand_u_normal.is_empty() {
+                g -= contact.cand_u_normal[c] * s_bulk;
             }
             contact.gap_now[c] = g;
             if g < -tol && !contact.active[..before].contains(&c) {
@@ -246,30 +310,56 @@ pub fn solve_contact(
     if !converged {
         // The rounds ran out with the set still changing (nodes cycling in
         // and out on a rim): keep the last set whose forces all pushed, so
-        // every active node has its force and its columns. (Indexing the
+        // every active node has its force and its compliance. (Indexing the
         // grown set past its forces panicked: a fault in the loop.)
         std::mem::swap(&mut contact.active, &mut contact.good);
         std::mem::swap(&mut contact.lambda, &mut contact.good_lambda);
+        fill_capacitance(contact, compliance);
+        respond(contact, rank_one, compliance);
     }
-    // Apply: delta += Σ λ_p (S + u vᵀ)⁻¹(n_p e_p).
+    contact.a_final = true;
+    // Apply: delta += Σ λ_p (S + u vᵀ)⁻¹(n_p e_p), the last response.
+    let s_bulk = bulk_share(contact, rank_one);
+    for (d, dv) in delta.iter_mut().enumerate() {
+        *dv += contact.response[d];
+    }
     if let Some(ro) = rank_one {
-        let s: f64 = contact.active.iter().enumerate().map(|(p, &cp)| contact.lambda[p] * contact.cand_v_normal[cp]).sum::<f64>() / ro.denominator;
         for (dv, z) in delta.iter_mut().zip(ro.s_inv_u) {
-            *dv -= s * z;
+            *dv -= s_bulk * z;
         }
     }
     for (p, &cp) in contact.active.iter().enumerate() {
         let (j, nrm, lam) = (contact.candidates[cp], contact.cand_normal[cp], contact.lambda[p]);
-        let col = &contact.columns[contact.slot_of[j] as usize];
-        for (d, dv) in delta.iter_mut().enumerate() {
-            *dv += lam * (nrm.x * col[d] + nrm.y * col[3 * n + d] + nrm.z * col[6 * n + d]);
-        }
         contact.force += lam * nrm;
         contact.nodes.push(j);
         contact.node_force.push(lam);
         contact.node_normal.push(nrm);
     }
     solves
+}
+
+/// `contact.response = S⁻¹ Σ_p λ_p n_p e_p` for the active set's forces;
+/// returns the bulk's share `Σ_p λ_p n_pᵀ(S⁻¹v)_p / (1 + vᵀS⁻¹u)` that
+/// Sherman-Morrison takes off along `S⁻¹u` (0 without a rank-one).
+fn respond(contact: &mut Contact, rank_one: Option<RankOne<'_>>, compliance: &mut dyn Compliance) -> f64 {
+    contact.batch.clear();
+    contact.active_forces.clear();
+    for (p, &cp) in contact.active.iter().enumerate() {
+        contact.batch.push(contact.candidates[cp]);
+        contact.active_forces.push(contact.lambda[p] * contact.cand_normal[cp]);
+    }
+    compliance.response(&contact.batch, &contact.active_forces, &mut contact.response);
+    bulk_share(contact, rank_one)
+}
+
+fn bulk_share(contact: &Contact, rank_one: Option<RankOne<'_>>) -> f64 {
+    match rank_one {
+        Some(ro) => {
+            contact.active.iter().enumerate().map(|(p, &cp)| contact.lambda[p] * contact.cand_v_normal[cp]).sum::<f64>()
+                / ro.denominator
+        }
+        None => 0.0,
+    }
 }
 
 impl Contact {
@@ -292,10 +382,9 @@ impl Contact {
 /// semi-definite; a few k×k solves (k contact nodes), nothing of size n.
 fn tool_stiffness(contact: &mut Contact) -> Mat3 {
     let k = contact.active.len();
-    if k == 0 || contact.active.iter().any(|&c| contact.slot_of[contact.candidates[c]] == u32::MAX) {
+    if k == 0 || !contact.a_final || contact.a.len() != k * k {
         return Mat3::zeros();
     }
-    fill_capacitance(contact);
     let mut out = Mat3::zeros();
     for axis in 0..3 {
         for (p, &cp) in contact.active.iter().enumerate() {
@@ -316,33 +405,27 @@ fn tool_stiffness(contact: &mut Contact) -> Mat3 {
 
 /// The capacitance matrix `A` of the active set into `contact.a` (row-major,
 /// k × k) with room for its factor and forces; returns k.
-fn fill_capacitance(contact: &mut Contact) -> usize {
+fn fill_capacitance(contact: &mut Contact, compliance: &mut dyn Compliance) -> usize {
     let k = contact.active.len();
     contact.a.resize(k * k, 0.0);
     contact.l.resize(k * k, 0.0);
     contact.lambda.resize(k, 0.0);
-    for (q, &cq) in contact.active.iter().enumerate() {
-        for (p, &cp) in contact.active.iter().enumerate() {
-            contact.a[p * k + q] = response(contact, cp, cq);
+    for q in 0..k {
+        let cq = contact.active[q];
+        for p in 0..k {
+            let cp = contact.active[p];
+            contact.a[p * k + q] = response(contact, compliance, cp, cq);
         }
     }
     k
 }
 
-/// `n_pᵀ [S⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per newton on
-/// candidate q (m/N). Needs q's columns.
+/// `n_pᵀ [(S + u vᵀ)⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per
+/// newton on candidate q (m/N); both prepared.
 #[inline]
-fn response(c: &Contact, p: usize, q: usize) -> f64 {
+fn response(c: &Contact, compliance: &mut dyn Compliance, p: usize, q: usize) -> f64 {
     let (jp, jq) = (c.candidates[p], c.candidates[q]);
-    let (np, nq) = (c.cand_normal[p], c.cand_normal[q]);
-    let col = &c.columns[c.slot_of[jq] as usize];
-    let n3 = col.len() / 3;
-    let mut s = 0.0;
-    for a in 0..3 {
-        for b in 0..3 {
-            s += np[a] * nq[b] * col[b * n3 + 3 * jp + a];
-        }
-    }
+    let mut s = c.cand_normal[p].dot(&(compliance.block(jp, jq) * c.cand_normal[q]));
     if !c.cand_u_normal.is_empty() {
         // Sherman-Morrison for the bulk's rank-one (`RankOne`).
         s -= c.cand_u_normal[p] * c.cand_v_normal[q] / c.rank_one_denominator;

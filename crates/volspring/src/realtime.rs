@@ -428,10 +428,15 @@ impl Drop for Realtime {
     }
 }
 
-/// The loop's step size for a measured mean step cost `cost` (s), §10: the
+/// The loop's step size for a measured step cost `cost` (s, the window's
+/// median), §10: the
 /// requested `dt0` when it fits, else `dt0` doubled until a step takes at
 /// most 80% of it; back down by halves when a step takes under 25%.
 /// Powers of two of `dt0`, so the frozen factor is rebuilt rarely.
+/// Most step costs a half-second window keeps for its median (a 20 kHz
+/// loop steps 10,000 times in one; the first ones are as good a sample).
+const WINDOW_COSTS: usize = 512;
+
 fn adapt_period(dt0: f64, dt: f64, cost: f64) -> f64 {
     let mut d = dt;
     while cost > 0.8 * d && d < 1.0 {
@@ -615,7 +620,9 @@ fn run(
     let n = model.n_nodes();
     let mut dt = 1.0 / config.rate_hz;
     let mut period = Duration::from_secs_f64(dt);
-    let mut window_cost = 0.0f64;
+    // The window's step costs (§10: the period follows their median, so one
+    // slow step, a refactorisation or a first touch, does not move it).
+    let mut window_costs: Vec<f64> = Vec::with_capacity(WINDOW_COSTS);
     const WINDOW: usize = 1000;
     let mut durations = vec![0.0f64; WINDOW];
     let mut sorted = vec![0.0f64; WINDOW];
@@ -692,7 +699,9 @@ fn run(
             filled = (filled + 1).min(WINDOW);
             stats.steps += 1;
             window_steps += 1;
-            window_cost += elapsed;
+            if window_costs.len() < WINDOW_COSTS {
+                window_costs.push(elapsed);
+            }
             if elapsed > dt {
                 stats.overruns += 1;
             }
@@ -709,7 +718,13 @@ fn run(
                 stats.rate_hz = window_steps as f64 / w;
                 // §10: keep simulated time with wall time as the cost moves.
                 // (Paused, nothing was stepped: nothing to adapt to.)
-                let next_dt = if window_steps > 0 { adapt_period(dt0, dt, window_cost / window_steps as f64) } else { dt };
+                let next_dt = if window_costs.is_empty() {
+                    dt
+                } else {
+                    let mid = window_costs.len() / 2;
+                    let (_, median, _) = window_costs.select_nth_unstable_by(mid, f64::total_cmp);
+                    adapt_period(dt0, dt, *median)
+                };
                 if next_dt != dt {
                     dt = next_dt;
                     tick.dt = dt;
@@ -718,7 +733,7 @@ fn run(
                 }
                 window_start = Instant::now();
                 window_steps = 0;
-                window_cost = 0.0;
+                window_costs.clear();
             }
         }
         {

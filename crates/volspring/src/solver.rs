@@ -4,7 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::forces::{damping_blocks, internal_forces, stiffness_blocks};
-use crate::geometry::Vec3;
+use crate::geometry::{Mat3, Vec3};
 use crate::model::Model;
 use crate::state::State;
 
@@ -193,6 +193,24 @@ fn solve_with_bulk(model: &Model, state: &mut State, linear: LinearSolver, froze
     Ok(())
 }
 
+/// The contact's compliance from the factor's paths (§14).
+struct FactorPaths<'a> {
+    cholesky: &'a mut crate::linear::Cholesky,
+    fixed_dof: &'a [bool],
+}
+
+impl crate::contact::Compliance for FactorPaths<'_> {
+    fn prepare(&mut self, nodes: &[usize]) -> usize {
+        self.cholesky.prepare_paths(nodes, self.fixed_dof)
+    }
+    fn block(&mut self, i: usize, j: usize) -> Mat3 {
+        self.cholesky.path_block(i, j)
+    }
+    fn response(&mut self, nodes: &[usize], forces: &[Vec3], out: &mut [f64]) {
+        self.cholesky.path_response(nodes, forces, out)
+    }
+}
+
 /// Adds the tool's contact response to the update in `state.scratch.rhs`
 /// (§14): the system solved is the one just used for the update, including
 /// the bulk rank-one by Sherman-Morrison (§8.2).
@@ -232,28 +250,36 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
     let bulk_u = std::mem::take(&mut sc.bulk_u);
     let bulk_sv = std::mem::take(&mut sc.bulk_sv);
     let rank_one = bulk.then(|| crate::contact::RankOne { s_inv_u: &bulk_u, s_inv_v: &bulk_sv, denominator: 1.0 + sc.bulk_vz });
-    let solves = crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, generation, rank_one, |nodes, out| {
-        out.iter_mut().for_each(|v| *v = 0.0);
-        for (q, &j) in nodes.iter().enumerate() {
-            for a in 0..3 {
-                let d = 3 * j + a;
-                if !model.fixed_dof[d] {
-                    out[(3 * q + a) * 3 * n + d] = 1.0;
-                }
-            }
-        }
-        match linear {
-            LinearSolver::Direct | LinearSolver::DirectSingle => sc.cholesky.solve_columns(out, 3 * nodes.len()),
-            LinearSolver::ConjugateGradient { max_iterations, .. } => {
-                let tight = LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) };
-                for col in out.chunks_mut(3 * n) {
-                    if let Err(e) = linear_solve(sc, col, tight) {
-                        failure = Some(e);
+    let solves = if matches!(linear, LinearSolver::DirectSingle) && sc.cholesky.has_paths() {
+        // The factor's sparse paths (§14): a node's compliance costs its
+        // path to the root, and the response one backward pass.
+        let mut paths = FactorPaths { cholesky: &mut sc.cholesky, fixed_dof: &model.fixed_dof };
+        crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, rank_one, &mut paths)
+    } else {
+        let crate::state::Scratch { cholesky, matrix, precond, cg, contact_columns, .. } = sc;
+        let mut columns = crate::contact::Columns::new(contact_columns, generation, 3 * n, |nodes: &[usize], out: &mut [f64]| {
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for (q, &j) in nodes.iter().enumerate() {
+                for a in 0..3 {
+                    let d = 3 * j + a;
+                    if !model.fixed_dof[d] {
+                        out[(3 * q + a) * 3 * n + d] = 1.0;
                     }
                 }
             }
-        }
-    });
+            match linear {
+                LinearSolver::Direct | LinearSolver::DirectSingle => cholesky.solve_columns(out, 3 * nodes.len()),
+                LinearSolver::ConjugateGradient { max_iterations, .. } => {
+                    for col in out.chunks_mut(3 * n) {
+                        if let Err(e) = crate::linear::pcg(matrix, precond, col, cg, 1e-12, max_iterations.max(1000)) {
+                            failure = Some(e);
+                        }
+                    }
+                }
+            }
+        });
+        crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, rank_one, &mut columns)
+    };
     sc.bulk_u = bulk_u;
     sc.bulk_sv = bulk_sv;
     sc.contact_solves += solves as u64;

@@ -63,6 +63,8 @@ pub(crate) struct Scratch {
     /// correction of its columns, and the `system_generation` it is for.
     pub bulk_sv: Vec<f64>,
     pub bulk_sv_generation: u64,
+    /// The contact's full columns when the solver has no factor paths (§14).
+    pub contact_columns: crate::contact::ColumnStore,
 }
 
 impl State {
@@ -112,6 +114,7 @@ impl State {
                 factor_generation: 0,
                 bulk_sv: vec![0.0; 3 * n],
                 bulk_sv_generation: u64::MAX,
+                contact_columns: Default::default(),
             },
         })
     }
