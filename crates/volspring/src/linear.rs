@@ -236,6 +236,7 @@ struct PathCache {
     values: Vec<f32>,
     pairs: std::collections::HashMap<(u32, u32), Mat3>,
     x3: Vec<f32>,
+    below3: Vec<f32>,
     y: Vec<f32>,
     collect: Vec<u32>,
 }
@@ -450,6 +451,22 @@ impl Cholesky {
     /// Computes `W_j` (see `PathCache`) for those of `nodes` that have none
     /// for this factor; returns how many it computed. Needs `has_paths`.
     pub fn prepare_paths(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were detected on this CPU just above.
+            return unsafe { self.prepare_paths_avx2(nodes, fixed_dof) };
+        }
+        self.prepare_paths_in(nodes, fixed_dof)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn prepare_paths_avx2(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
+        self.prepare_paths_in(nodes, fixed_dof)
+    }
+
+    #[inline(always)]
+    fn prepare_paths_in(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
         let n_dof = self.work.len();
         let pc = &mut self.paths;
         if pc.parent.is_empty() {
@@ -501,11 +518,15 @@ impl Cholesky {
                 let sn = &self.supernodes[s as usize];
                 let (w, c0, rows) = (sn.ncols, sn.start, sn.ncols + sn.pattern_len);
                 let pattern = &self.patterns[sn.pattern..sn.pattern + sn.pattern_len];
+                // the three right-hand sides in one pass over the block
+                let plen = sn.pattern_len;
+                if pc.below3.len() < 3 * plen {
+                    pc.below3.resize(3 * plen, 0.0);
+                }
+                forward_supernode3(&self.l_values32[sn.value..sn.value + rows * w], w, c0, n_dof, &mut pc.x3, &mut pc.below3[..3 * plen]);
                 for a in 0..3 {
                     let x = &mut pc.x3[a * n_dof..(a + 1) * n_dof];
-                    let below = &mut self.gather[..sn.pattern_len];
-                    forward_supernode(&self.l_values32[sn.value..sn.value + rows * w], w, c0, x, below);
-                    for (&r, &t) in pattern.iter().zip(below.iter()) {
+                    for (&r, &t) in pattern.iter().zip(&pc.below3[a * plen..(a + 1) * plen]) {
                         x[r as usize] -= t;
                     }
                 }
@@ -647,6 +668,38 @@ fn forward_supernode(l: &[f32], w: usize, c0: usize, x: &mut [f32], below: &mut 
         }
         for (t, &v) in below.iter_mut().zip(&col[w..]) {
             *t += v * xj;
+        }
+    }
+}
+
+/// `forward_supernode` for three right-hand sides at once (`x3` holds them
+/// one after the other, `n` each; `below3` likewise, a pattern's length
+/// each): the block is read once for the three.
+#[inline(always)]
+fn forward_supernode3(l: &[f32], w: usize, c0: usize, n: usize, x3: &mut [f32], below3: &mut [f32]) {
+    let rows = l.len() / w.max(1);
+    let plen = below3.len() / 3;
+    below3.iter_mut().for_each(|v| *v = 0.0);
+    let (x0, rest) = x3.split_at_mut(n);
+    let (x1, x2) = rest.split_at_mut(n);
+    let (b0, rest) = below3.split_at_mut(plen);
+    let (b1, b2) = rest.split_at_mut(plen);
+    for j in 0..w {
+        let col = &l[j * rows..(j + 1) * rows];
+        let (y0, y1, y2) = (x0[c0 + j] / col[j], x1[c0 + j] / col[j], x2[c0 + j] / col[j]);
+        x0[c0 + j] = y0;
+        x1[c0 + j] = y1;
+        x2[c0 + j] = y2;
+        for i in j + 1..w {
+            let v = col[i];
+            x0[c0 + i] -= v * y0;
+            x1[c0 + i] -= v * y1;
+            x2[c0 + i] -= v * y2;
+        }
+        for (k, &v) in col[w..].iter().enumerate() {
+            b0[k] += v * y0;
+            b1[k] += v * y1;
+            b2[k] += v * y2;
         }
     }
 }
