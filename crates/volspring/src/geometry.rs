@@ -190,6 +190,20 @@ impl SurfaceMesh {
     }
 
     /// The unique edges with their two adjacent triangles, sorted by nodes.
+    /// Each vertex's neighbours along the triangles' edges (each listed
+    /// once per incident triangle side; order unspecified).
+    pub fn vertex_neighbours(&self) -> Vec<Vec<usize>> {
+        let mut nb = vec![Vec::new(); self.vertices.len()];
+        for t in &self.triangles {
+            for a in 0..3 {
+                let (i, j) = (t[a], t[(a + 1) % 3]);
+                nb[i].push(j);
+                nb[j].push(i);
+            }
+        }
+        nb
+    }
+
     pub fn edges(&self) -> Vec<Edge> {
         let mut map: HashMap<(usize, usize), [usize; 2]> = HashMap::new();
         for (t, tri) in self.triangles.iter().enumerate() {

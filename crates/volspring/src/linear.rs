@@ -939,14 +939,7 @@ mod solve_tests {
     fn sphere_system(subdivisions: usize) -> (BlockMatrix, Vec<Vec3>) {
         let mesh = crate::shapes::icosphere(subdivisions, 0.05);
         let n = mesh.vertices.len();
-        let mut nb = vec![Vec::new(); n];
-        for t in &mesh.triangles {
-            for a in 0..3 {
-                let (i, j) = (t[a], t[(a + 1) % 3]);
-                nb[i].push(j);
-                nb[j].push(i);
-            }
-        }
+        let nb = mesh.vertex_neighbours();
         let mut fixed = vec![false; 3 * n];
         fixed[0] = true;
         let mut m = BlockMatrix::new(&nb, &fixed);

@@ -189,14 +189,7 @@ mod tests {
         use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let mesh = crate::shapes::icosphere(5, 0.05);
         let n = mesh.vertices.len();
-        let mut nb = vec![Vec::new(); n];
-        for t in &mesh.triangles {
-            for a in 0..3 {
-                let (i, j) = (t[a], t[(a + 1) % 3]);
-                nb[i].push(j);
-                nb[j].push(i);
-            }
-        }
+        let nb = mesh.vertex_neighbours();
         let m = BlockMatrix::new(&nb, &vec![false; 3 * n]);
         let order = nested_dissection(&mesh.vertices, &nb);
         let fwd: Vec<usize> = order.iter().flat_map(|&i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
