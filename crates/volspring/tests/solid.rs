@@ -268,11 +268,15 @@ fn a_held_press_finds_its_contact_in_a_round_or_two() {
         let depth = 0.004 * (step as f64 / 50.0).min(1.0);
         state.set_tool(Some(SphereTool { centre: Vec3::new(0.0, 0.0, 0.05 + r - depth), radius: r })).unwrap();
         step_implicit(&model, &mut state, 1.0 / 64.0, &settings).unwrap();
-        if step >= 100 {
+        // Held from the end of the ramp (step 50): the tool stands still.
+        if step >= 50 {
             worst_held = worst_held.max(state.contact.rounds);
         }
     }
     assert!(state.contact.nodes.len() > 3, "a 4 mm press touches several nodes: {:?}", state.contact.nodes);
+    // The bound is the algorithm's, not a measurement: from the last set,
+    // one round confirms it; a node entering or leaving as the body settles
+    // costs one more. (Measured: 1 round at every held step.)
     assert!(worst_held <= 2, "a held press took {worst_held} active-set rounds a step");
 }
 
@@ -302,7 +306,9 @@ fn the_bulk_refreshes_keep_the_contact_columns_and_the_press_settles_to_the_stat
     let mut touched = std::collections::HashSet::new();
     let (solves0, refreshes0) = (state.contact_solves(), state.bulk_refreshes());
     for step in 0..8000 {
-        // in over 0.3 s, then 1 mm up and down at 2 Hz, then held from 2 s
+        // in over 0.3 s, then 1 mm up and down at 2 Hz (it moves the
+        // contact's nodes in and out; no bound below depends on its size),
+        // then held from 2 s
         let t = step as f64 * 1e-3;
         let wobble = if t < 2.0 { 0.001 * (std::f64::consts::TAU * 2.0 * t).sin().abs() } else { 0.0 };
         let depth = 0.004 * (t / 0.3).min(1.0) - wobble;
@@ -320,6 +326,13 @@ fn the_bulk_refreshes_keep_the_contact_columns_and_the_press_settles_to_the_stat
     let centre = Vec3::new(0.0, 0.0, apex + r - 0.004);
     stat.set_tool(Some(SphereTool { centre, radius: r })).unwrap();
     solve_static(&model, &mut stat, 50, 1e-10).unwrap();
+    // Held for 6 s, every mode has decayed at least as exp(-α t / 2) (the
+    // Rayleigh mass damping α; its stiffness part and backward Euler only
+    // add), from a deviation at the hold's start no larger than the force
+    // itself; the frozen-matrix step's fixed point is the static
+    // equilibrium (its residual is the exact one). (Measured: 0.04%.)
     let (fs, fd) = (stat.contact.force, state.contact.force);
-    assert!((fs - fd).norm() < 0.01 * fs.norm(), "static {fs:?} vs settled {fd:?} ({refreshes} refreshes, {solves} solves)");
+    let decayed = (-model.options.damping_mass * 6.0 / 2.0).exp();
+    assert!(model.options.damping_mass > 0.0);
+    assert!((fs - fd).norm() < decayed * fs.norm(), "static {fs:?} vs settled {fd:?} ({refreshes} refreshes, {solves} solves)");
 }
