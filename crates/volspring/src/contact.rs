@@ -213,7 +213,7 @@ pub fn solve_contact(
     contact.rank_one_denominator = rank_one.map_or(0.0, |r| r.denominator);
     let r = tool.radius;
     for j in 0..n_surface {
-        if (0..3).all(|a| fixed_dof[3 * j + a]) {
+        if !crate::model::node_moves(fixed_dof, j) {
             continue;
         }
         let dj = Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2]);

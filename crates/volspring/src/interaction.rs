@@ -222,7 +222,7 @@ impl ProbeState {
         };
         if self.nodes.is_empty() {
             // Pick the nearest free node to the device, then its patch.
-            let free = |i: usize| !(0..3).all(|a| model.fixed_dof[3 * i + a]);
+            let free = |i: usize| crate::model::node_moves(&model.fixed_dof, i);
             let Some(c) = (0..model.n_nodes())
                 .filter(|&i| free(i))
                 .min_by(|&a, &b| (state.positions[a] - p).norm().total_cmp(&(state.positions[b] - p).norm()))

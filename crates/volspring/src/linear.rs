@@ -241,6 +241,47 @@ struct PathCache {
     collect: Vec<u32>,
 }
 
+impl PathCache {
+    /// The elimination tree of the supernodes (each one's parent: the
+    /// supernode of its first row below the diagonal block) and the
+    /// order's inverse; no node's path yet.
+    fn new(supernodes: &[Supernode], patterns: &[u32], perm_fwd: &[u32]) -> Self {
+        let n_dof = perm_fwd.len();
+        let mut col_supernode = vec![0u32; n_dof];
+        for (k, sn) in supernodes.iter().enumerate() {
+            col_supernode[sn.start..sn.start + sn.ncols].iter_mut().for_each(|c| *c = k as u32);
+        }
+        let parent = supernodes
+            .iter()
+            .map(|sn| if sn.pattern_len > 0 { col_supernode[patterns[sn.pattern] as usize] } else { u32::MAX })
+            .collect();
+        let mut perm_inv = vec![0u32; n_dof];
+        for (i, &f) in perm_fwd.iter().enumerate() {
+            perm_inv[f as usize] = i as u32;
+        }
+        let with_paths = !supernodes.is_empty();
+        PathCache {
+            parent,
+            col_supernode,
+            perm_inv,
+            slot_of: vec![u32::MAX; n_dof / 3],
+            x3: if with_paths { vec![0.0; 3 * n_dof] } else { Vec::new() },
+            y: if with_paths { vec![0.0; n_dof] } else { Vec::new() },
+            ..Default::default()
+        }
+    }
+
+    /// Drops every node's path (a new factor).
+    fn forget(&mut self) {
+        self.slots.clear();
+        self.path_supernode.clear();
+        self.path_value.clear();
+        self.values.clear();
+        self.pairs.clear();
+        self.slot_of.iter_mut().for_each(|s| *s = u32::MAX);
+    }
+}
+
 /// One supernode of the factor: columns `start..start + ncols` (permuted
 /// order), its `L` block column-major at `value` with `ncols + pattern_len`
 /// rows, the rows below its diagonal block at `patterns[pattern..]`.
@@ -304,13 +345,14 @@ impl Cholesky {
             symbolic.solve_in_place_scratch::<f64>(3, Par::Seq).or(symbolic.solve_in_place_scratch::<f32>(3, Par::Seq));
         let solve_mem = MemBuffer::new(solve_req);
         let (supernodes, patterns, perm_fwd, widest) = supernode_layout(&symbolic);
+        let paths = PathCache::new(&supernodes, &patterns, &perm_fwd);
         Ok(Cholesky {
             supernodes,
             patterns,
             perm_fwd,
             work: vec![0.0; matrix.n_dof()],
             gather: vec![0.0; widest],
-            paths: PathCache::default(),
+            paths,
             symbolic,
             l_values: vec![0.0; len],
             l_values32: vec![0.0; len],
@@ -328,12 +370,7 @@ impl Cholesky {
     /// `single` keeps the factor in single precision.
     pub fn factor(&mut self, matrix: &BlockMatrix, single: bool) -> Result<()> {
         self.factored = false;
-        self.paths.slots.clear();
-        self.paths.path_supernode.clear();
-        self.paths.path_value.clear();
-        self.paths.values.clear();
-        self.paths.pairs.clear();
-        self.paths.slot_of.iter_mut().for_each(|s| *s = u32::MAX);
+        self.paths.forget();
         if single {
             for (d, s) in self.values32.iter_mut().zip(&matrix.values) {
                 *d = *s as f32;
@@ -434,8 +471,8 @@ impl Cholesky {
             perm_fwd: &self.perm_fwd,
         };
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the features were detected on this CPU just above.
+        if avx2_fma() {
+            // SAFETY: avx2_fma detected the features on this CPU.
             unsafe { solve_single_avx2(&parts, &mut self.work, &mut self.gather, b) };
             return;
         }
@@ -452,8 +489,8 @@ impl Cholesky {
     /// for this factor; returns how many it computed. Needs `has_paths`.
     pub fn prepare_paths(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the features were detected on this CPU just above.
+        if avx2_fma() {
+            // SAFETY: avx2_fma detected the features on this CPU.
             return unsafe { self.prepare_paths_avx2(nodes, fixed_dof) };
         }
         self.prepare_paths_in(nodes, fixed_dof)
@@ -469,27 +506,6 @@ impl Cholesky {
     fn prepare_paths_in(&mut self, nodes: &[usize], fixed_dof: &[bool]) -> usize {
         let n_dof = self.work.len();
         let pc = &mut self.paths;
-        if pc.parent.is_empty() {
-            let mut col_supernode = vec![0u32; n_dof];
-            for (k, sn) in self.supernodes.iter().enumerate() {
-                col_supernode[sn.start..sn.start + sn.ncols].iter_mut().for_each(|c| *c = k as u32);
-            }
-            pc.parent = self
-                .supernodes
-                .iter()
-                .map(|sn| if sn.pattern_len > 0 { col_supernode[self.patterns[sn.pattern] as usize] } else { u32::MAX })
-                .collect();
-            pc.col_supernode = col_supernode;
-            pc.perm_inv = vec![0; n_dof];
-            for (i, &f) in self.perm_fwd.iter().enumerate() {
-                pc.perm_inv[f as usize] = i as u32;
-            }
-            pc.x3 = vec![0.0; 3 * n_dof];
-            pc.y = vec![0.0; n_dof];
-        }
-        if pc.slot_of.len() != n_dof / 3 {
-            pc.slot_of = vec![u32::MAX; n_dof / 3];
-        }
         let mut made = 0;
         for &j in nodes {
             if pc.slot_of[j] != u32::MAX {
@@ -523,7 +539,13 @@ impl Cholesky {
                 if pc.below3.len() < 3 * plen {
                     pc.below3.resize(3 * plen, 0.0);
                 }
-                forward_supernode3(&self.l_values32[sn.value..sn.value + rows * w], w, c0, n_dof, &mut pc.x3, &mut pc.below3[..3 * plen]);
+                {
+                    let (x0, rest) = pc.x3.split_at_mut(n_dof);
+                    let (x1, x2) = rest.split_at_mut(n_dof);
+                    let (b0, rest) = pc.below3[..3 * plen].split_at_mut(plen);
+                    let (b1, b2) = rest.split_at_mut(plen);
+                    forward_supernode(&self.l_values32[sn.value..sn.value + rows * w], w, c0, &mut [x0, x1, x2], &mut [b0, b1, b2]);
+                }
                 for a in 0..3 {
                     let x = &mut pc.x3[a * n_dof..(a + 1) * n_dof];
                     for (&r, &t) in pattern.iter().zip(&pc.below3[a * plen..(a + 1) * plen]) {
@@ -613,6 +635,14 @@ impl Cholesky {
 }
 
 
+/// Whether this CPU has AVX2 and FMA, for which the solve's kernels are
+/// also compiled (std caches the detection).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx2_fma() -> bool {
+    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+}
+
 /// What the one-column solve reads of a factor.
 struct SolveParts<'a> {
     l: &'a [f32],
@@ -641,7 +671,7 @@ fn solve_single_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b:
         let rows = sn.ncols + sn.pattern_len;
         let pattern = &parts.patterns[sn.pattern..sn.pattern + sn.pattern_len];
         let below = &mut gather[..sn.pattern_len];
-        forward_supernode(&parts.l[sn.value..sn.value + rows * sn.ncols], sn.ncols, sn.start, x, below);
+        forward_supernode(&parts.l[sn.value..sn.value + rows * sn.ncols], sn.ncols, sn.start, &mut [&mut *x], &mut [&mut *below]);
         for (&r, &t) in pattern.iter().zip(below.iter()) {
             x[r as usize] -= t;
         }
@@ -652,54 +682,28 @@ fn solve_single_in(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32], b:
     }
 }
 
-/// One supernode of the forward pass: solves its diagonal block for its
-/// columns of `x` and leaves in `below` what its rows below the block
-/// must subtract (zeroed here first).
+/// One supernode of the forward pass for each right-hand side `xs[k]`:
+/// solves the diagonal block for the supernode's columns and leaves in
+/// `belows[k]` (zeroed here first) what its rows below the block must
+/// subtract. Each column of the block is read from memory once for all the
+/// right-hand sides (it stays in cache between them).
 #[inline(always)]
-fn forward_supernode(l: &[f32], w: usize, c0: usize, x: &mut [f32], below: &mut [f32]) {
+fn forward_supernode(l: &[f32], w: usize, c0: usize, xs: &mut [&mut [f32]], belows: &mut [&mut [f32]]) {
     let rows = l.len() / w.max(1);
-    below.iter_mut().for_each(|v| *v = 0.0);
-    for j in 0..w {
-        let col = &l[j * rows..(j + 1) * rows];
-        let xj = x[c0 + j] / col[j];
-        x[c0 + j] = xj;
-        for (xi, &v) in x[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..w]) {
-            *xi -= v * xj;
-        }
-        for (t, &v) in below.iter_mut().zip(&col[w..]) {
-            *t += v * xj;
-        }
+    for below in belows.iter_mut() {
+        below.iter_mut().for_each(|v| *v = 0.0);
     }
-}
-
-/// `forward_supernode` for three right-hand sides at once (`x3` holds them
-/// one after the other, `n` each; `below3` likewise, a pattern's length
-/// each): the block is read once for the three.
-#[inline(always)]
-fn forward_supernode3(l: &[f32], w: usize, c0: usize, n: usize, x3: &mut [f32], below3: &mut [f32]) {
-    let rows = l.len() / w.max(1);
-    let plen = below3.len() / 3;
-    below3.iter_mut().for_each(|v| *v = 0.0);
-    let (x0, rest) = x3.split_at_mut(n);
-    let (x1, x2) = rest.split_at_mut(n);
-    let (b0, rest) = below3.split_at_mut(plen);
-    let (b1, b2) = rest.split_at_mut(plen);
     for j in 0..w {
         let col = &l[j * rows..(j + 1) * rows];
-        let (y0, y1, y2) = (x0[c0 + j] / col[j], x1[c0 + j] / col[j], x2[c0 + j] / col[j]);
-        x0[c0 + j] = y0;
-        x1[c0 + j] = y1;
-        x2[c0 + j] = y2;
-        for i in j + 1..w {
-            let v = col[i];
-            x0[c0 + i] -= v * y0;
-            x1[c0 + i] -= v * y1;
-            x2[c0 + i] -= v * y2;
-        }
-        for (k, &v) in col[w..].iter().enumerate() {
-            b0[k] += v * y0;
-            b1[k] += v * y1;
-            b2[k] += v * y2;
+        for (x, below) in xs.iter_mut().zip(belows.iter_mut()) {
+            let xj = x[c0 + j] / col[j];
+            x[c0 + j] = xj;
+            for (xi, &v) in x[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..w]) {
+                *xi -= v * xj;
+            }
+            for (t, &v) in below.iter_mut().zip(&col[w..]) {
+                *t += v * xj;
+            }
         }
     }
 }
@@ -731,8 +735,8 @@ unsafe fn backward_avx2(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32
 
 fn backward_dispatch(parts: &SolveParts<'_>, x: &mut [f32], gather: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-        // SAFETY: the features were detected on this CPU just above.
+    if avx2_fma() {
+        // SAFETY: avx2_fma detected the features on this CPU.
         unsafe { backward_avx2(parts, x, gather) };
         return;
     }

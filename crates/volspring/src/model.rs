@@ -566,3 +566,11 @@ impl Model {
         self.node_mass.iter().sum()
     }
 }
+
+/// Whether node `i` has a degree of freedom that is not held (`fixed_dof`
+/// has three entries a node): only such nodes can be pushed by the tool
+/// (§14) or carry a probe's load (§9).
+#[inline]
+pub fn node_moves(fixed_dof: &[bool], i: usize) -> bool {
+    (0..3).any(|a| !fixed_dof[3 * i + a])
+}

@@ -428,15 +428,15 @@ impl Drop for Realtime {
     }
 }
 
-/// The loop's step size for a measured step cost `cost` (s, the window's
-/// median), §10: the
-/// requested `dt0` when it fits, else `dt0` doubled until a step takes at
-/// most 80% of it; back down by halves when a step takes under 25%.
-/// Powers of two of `dt0`, so the frozen factor is rebuilt rarely.
 /// Most step costs a half-second window keeps for its median (a 20 kHz
 /// loop steps 10,000 times in one; the first ones are as good a sample).
 const WINDOW_COSTS: usize = 512;
 
+/// The loop's step size for a measured step cost `cost` (s, the window's
+/// median), §10: the requested `dt0` when it fits, else `dt0` doubled
+/// until a step takes at most 80% of it; back down by halves when a step
+/// takes under 25%. Powers of two of `dt0`, so the frozen factor is
+/// rebuilt rarely.
 fn adapt_period(dt0: f64, dt: f64, cost: f64) -> f64 {
     let mut d = dt;
     while cost > 0.8 * d && d < 1.0 {
@@ -614,8 +614,8 @@ fn run(
     halted: Arc<AtomicBool>,
 ) -> State {
     let mut patch_scratch: Vec<(f64, usize)> = Vec::with_capacity(model.n_surface);
-    // The nodes the contact may push (§14: a node with every dof held is no candidate).
-    let movable: Vec<bool> = (0..model.n_surface).map(|j| (0..3).any(|a| !model.fixed_dof[3 * j + a])).collect();
+    // The nodes the contact may push (§14).
+    let movable: Vec<bool> = (0..model.n_surface).map(|j| crate::model::node_moves(&model.fixed_dof, j)).collect();
     let mut model_force = Vec3::zeros();
     let n = model.n_nodes();
     let mut dt = 1.0 / config.rate_hz;

@@ -109,6 +109,19 @@ fn factor_system(
     }
 }
 
+/// The solver for what the bulk stiffness multiplies (`S⁻¹u`, `S⁻¹v`, the
+/// contact's columns, §8.3): conjugate gradients to 1e-12, at least 1,000
+/// iterations (an error there is multiplied by the bulk stiffness); a
+/// direct solver as it is.
+fn tight(linear: LinearSolver) -> LinearSolver {
+    match linear {
+        LinearSolver::ConjugateGradient { max_iterations, .. } => {
+            LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) }
+        }
+        direct => direct,
+    }
+}
+
 /// Solves `S y = b` in place with the current factor or by PCG (§8.3).
 fn linear_solve(sc: &mut crate::state::Scratch, b: &mut [f64], linear: LinearSolver) -> Result<()> {
     match linear {
@@ -164,11 +177,8 @@ fn solve_with_bulk(model: &Model, state: &mut State, linear: LinearSolver, froze
                 sc.cholesky.solve2(&mut rhs, &mut bu);
                 Ok(())
             }
-            LinearSolver::ConjugateGradient { max_iterations, .. } => {
-                // The cached S⁻¹u must be accurate: an error in it is
-                // multiplied by the (large) bulk stiffness in the correction.
-                let tight = LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) };
-                linear_solve(sc, &mut rhs, linear).and_then(|_| linear_solve(sc, &mut bu, tight))
+            LinearSolver::ConjugateGradient { .. } => {
+                linear_solve(sc, &mut rhs, linear).and_then(|_| linear_solve(sc, &mut bu, tight(linear)))
             }
         };
         sc.bulk_u = bu;
@@ -234,13 +244,7 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
     if bulk && sc.bulk_sv_generation != sc.system_generation {
         let mut sv = std::mem::take(&mut sc.bulk_sv);
         sv.copy_from_slice(&sc.bulk_v);
-        let tight = match linear {
-            LinearSolver::ConjugateGradient { max_iterations, .. } => {
-                LinearSolver::ConjugateGradient { tolerance: 1e-12, max_iterations: max_iterations.max(1000) }
-            }
-            direct => direct,
-        };
-        let r = linear_solve(sc, &mut sv, tight);
+        let r = linear_solve(sc, &mut sv, tight(linear));
         sc.bulk_sv = sv;
         r?;
         sc.bulk_sv_generation = sc.system_generation;
@@ -269,10 +273,12 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
             }
             match linear {
                 LinearSolver::Direct | LinearSolver::DirectSingle => cholesky.solve_columns(out, 3 * nodes.len()),
-                LinearSolver::ConjugateGradient { max_iterations, .. } => {
-                    for col in out.chunks_mut(3 * n) {
-                        if let Err(e) = crate::linear::pcg(matrix, precond, col, cg, 1e-12, max_iterations.max(1000)) {
-                            failure = Some(e);
+                LinearSolver::ConjugateGradient { .. } => {
+                    if let LinearSolver::ConjugateGradient { tolerance, max_iterations } = tight(linear) {
+                        for col in out.chunks_mut(3 * n) {
+                            if let Err(e) = crate::linear::pcg(matrix, precond, col, cg, tolerance, max_iterations) {
+                                failure = Some(e);
+                            }
                         }
                     }
                 }
