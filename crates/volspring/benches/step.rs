@@ -45,13 +45,7 @@ fn bench_ordering(c: &mut Criterion) {
         let options = ModelOptions { fixed, ..Default::default() };
         let model = Model::new(mesh, Material::new(3000.0, 0.45, 0.5).unwrap(), options).unwrap();
         // the step matrix of §8.1 at rest for dt = 1/64 s
-        let mut neighbours = vec![Vec::new(); n];
-        for e in &model.edges {
-            let [i, j] = e.nodes;
-            neighbours[i].push(j);
-            neighbours[j].push(i);
-        }
-        let mut matrix = BlockMatrix::new(&neighbours, &model.fixed_dof);
+        let mut matrix = BlockMatrix::new(&model.coupled_nodes(), &model.fixed_dof);
         volspring::forces::stiffness_blocks(&model, model.rest_positions(), &vec![1.0; n], true, |i, j, b| matrix.add_block(i, j, b));
         for (i, &m) in model.node_mass.iter().enumerate() {
             matrix.add_diagonal(i, m * 64.0 * 64.0);

@@ -22,28 +22,42 @@ pub fn internal_forces(
     let alpha = model.options.damping_mass;
     let beta = model.options.damping_stiffness;
     let g = model.options.gravity;
-    // §5.3 volume springs, §8 Rayleigh damping, gravity.
+    // §6 the bulk pressure first, so that its force joins the node pass
+    // (the force pass is bound by memory: one pass over the nodes fewer).
+    let (volume, pressure) = if model.bulk_modulus > 0.0 {
+        volume_gradient(x, &model.mesh.triangles, grad);
+        let volume = crate::geometry::volume_from_gradient(x, grad);
+        (volume, model.bulk_modulus * (volume - model.rest_volume) / model.rest_volume)
+    } else {
+        (crate::geometry::enclosed_volume(x, &model.mesh.triangles), 0.0)
+    };
+    // §5.3 volume springs, §8 Rayleigh damping, gravity, §6 bulk force.
     for i in 0..x.len() {
         let k = &model.volume_spring[i];
         let m = model.node_mass[i];
-        f[i] = -k * (x[i] - rest[i]) - beta * (k * v[i]) - alpha * m * v[i] + m * g;
-    }
-    // §4.1 skin springs (paper eq. 1) with damping along the spring; §4.2 shear layer.
-    for (e, edge) in model.edges.iter().enumerate() {
-        let [i, j] = edge.nodes;
-        let k = model.edge_skin_stiffness[e];
-        if k > 0.0 {
-            let d = x[j] - x[i];
-            let l = d.norm();
-            let dir = d / l;
-            let rel_v = (v[j] - v[i]).dot(&dir);
-            let fij = (k * (l - model.edge_rest_length[e]) + beta * k * rel_v) * dir;
-            f[i] += fij;
-            f[j] -= fij;
+        f[i] = -k * (x[i] - rest[i] + beta * v[i]) - alpha * m * v[i] + m * g;
+        if pressure != 0.0 {
+            f[i] -= pressure * bulk_direction(model, grad, weights, i);
         }
-        let s = &model.edge_shear_layer[e];
-        let du = (x[j] - rest[j]) - (x[i] - rest[i]);
-        let fij = s * (du + beta * (v[j] - v[i]));
+    }
+    // §4.2 shear layer, with its Rayleigh damping.
+    for c in &model.edge_coupling {
+        let [i, j] = [c.nodes[0] as usize, c.nodes[1] as usize];
+        let du = (x[j] - rest[j]) - (x[i] - rest[i]) + beta * (v[j] - v[i]);
+        let fij = c.apply(&du);
+        f[i] += fij;
+        f[j] -= fij;
+    }
+    // §4.1 skin springs (paper eq. 1) with damping along the spring.
+    for &e in &model.skin_edges {
+        let e = e as usize;
+        let [i, j] = model.edges[e].nodes;
+        let k = model.edge_skin_stiffness[e];
+        let d = x[j] - x[i];
+        let l = d.norm();
+        let dir = d / l;
+        let rel_v = (v[j] - v[i]).dot(&dir);
+        let fij = (k * (l - model.edge_rest_length[e]) + beta * k * rel_v) * dir;
         f[i] += fij;
         f[j] -= fij;
     }
@@ -53,16 +67,6 @@ pub fn internal_forces(
         let (ui, uj) = (x[i] - rest[i] + beta * v[i], x[j] - rest[j] + beta * v[j]);
         f[i] -= k * uj;
         f[j] -= k.transpose() * ui;
-    }
-    // §6 bulk force against volume change.
-    if model.bulk_modulus <= 0.0 {
-        return crate::geometry::enclosed_volume(x, &model.mesh.triangles);
-    }
-    volume_gradient(x, &model.mesh.triangles, grad);
-    let volume = crate::geometry::volume_from_gradient(x, grad);
-    let p = model.bulk_modulus * (volume - model.rest_volume) / model.rest_volume;
-    for i in 0..x.len() {
-        f[i] -= p * bulk_direction(model, grad, weights, i);
     }
     volume
 }

@@ -189,7 +189,6 @@ impl SurfaceMesh {
             .normalize()
     }
 
-    /// The unique edges with their two adjacent triangles, sorted by nodes.
     /// Each vertex's neighbours along the triangles' edges (each listed
     /// once per incident triangle side; order unspecified).
     pub fn vertex_neighbours(&self) -> Vec<Vec<usize>> {
@@ -204,6 +203,7 @@ impl SurfaceMesh {
         nb
     }
 
+    /// The unique edges with their two adjacent triangles, sorted by nodes.
     pub fn edges(&self) -> Vec<Edge> {
         let mut map: HashMap<(usize, usize), [usize; 2]> = HashMap::new();
         for (t, tri) in self.triangles.iter().enumerate() {

@@ -33,6 +33,9 @@ pub struct BlockMatrix {
     pub values: Vec<f64>,
     /// For node i: sorted neighbours j > i.
     upper: Vec<Vec<usize>>,
+    /// Nodes whose three dofs are fixed: their equations are `Δ = 0`, so
+    /// their couplings are left out of the pattern (§8.3).
+    node_fixed: Vec<bool>,
     /// Value indices of entries to zero and of diagonals to set to one (fixed dofs).
     fixed_zero: Vec<usize>,
     fixed_diag: Vec<usize>,
@@ -40,13 +43,18 @@ pub struct BlockMatrix {
 
 impl BlockMatrix {
     /// `neighbours[i]`: the nodes coupled to `i` (any order, may include i).
+    /// A node whose three dofs are fixed keeps only its diagonal block: its
+    /// row and column are the identity's (`apply_fixed`), and a coupling
+    /// kept in the pattern would be fill for nothing (§8.3).
     pub fn new(neighbours: &[Vec<usize>], fixed_dof: &[bool]) -> Self {
         let n = neighbours.len();
+        let node_fixed: Vec<bool> = (0..n).map(|i| fixed_dof[3 * i..3 * i + 3].iter().all(|&f| f)).collect();
+        let coupled = |i: usize, j: usize| i != j && !node_fixed[i] && !node_fixed[j];
         let mut upper: Vec<Vec<usize>> = neighbours
             .iter()
             .enumerate()
             .map(|(i, nb)| {
-                let mut v: Vec<usize> = nb.iter().copied().filter(|&j| j > i).collect();
+                let mut v: Vec<usize> = nb.iter().copied().filter(|&j| j > i && coupled(i, j)).collect();
                 v.sort_unstable();
                 v.dedup();
                 v
@@ -55,7 +63,7 @@ impl BlockMatrix {
         // Symmetrise: j in upper[i] iff i is a neighbour of j.
         for i in 0..n {
             for &j in &neighbours[i] {
-                if j < i && !upper[j].contains(&i) {
+                if j < i && coupled(i, j) && !upper[j].contains(&i) {
                     upper[j].push(i);
                 }
             }
@@ -91,7 +99,7 @@ impl BlockMatrix {
             }
         }
         let values = vec![0.0; row_idx.len()];
-        BlockMatrix { n_dof, col_ptr, row_idx, values, upper, fixed_zero, fixed_diag }
+        BlockMatrix { n_dof, col_ptr, row_idx, values, upper, node_fixed, fixed_zero, fixed_diag }
     }
 
     /// The lower-triangular pattern (for symbolic analyses).
@@ -124,10 +132,11 @@ impl BlockMatrix {
 
     /// Adds the block `m` at (row node i, column node j). Only the lower
     /// triangle is stored, so blocks with i < j are ignored: the caller
-    /// visits both (i, j) and (j, i) of a symmetric matrix.
+    /// visits both (i, j) and (j, i) of a symmetric matrix; couplings of a
+    /// fixed node are not stored either (they are zero in the system).
     #[inline]
     pub fn add_block(&mut self, i: usize, j: usize, m: &Mat3) {
-        if i < j {
+        if i < j || (i != j && (self.node_fixed[i] || self.node_fixed[j])) {
             return;
         }
         if i == j {
@@ -959,6 +968,81 @@ mod solve_tests {
         }
         m.apply_fixed();
         (m, mesh.vertices)
+    }
+
+    #[test]
+    fn held_nodes_are_left_out_of_the_pattern_and_the_solve_is_unchanged() {
+        // A 162-node icosphere with its lowest nodes held (all three dofs)
+        // and one node held along z only: the held nodes' couplings are not
+        // stored (fewer entries than the same system with none held), and
+        // the solve equals the dense one of the system with the held rows
+        // and columns replaced by the identity's.
+        let mesh = crate::shapes::icosphere(2, 0.05);
+        let n = mesh.vertices.len();
+        let nb = mesh.vertex_neighbours();
+        let mut fixed = vec![false; 3 * n];
+        for (i, v) in mesh.vertices.iter().enumerate() {
+            if v.z < -0.04 {
+                fixed[3 * i..3 * i + 3].iter_mut().for_each(|f| *f = true);
+            }
+        }
+        fixed[3 * 5 + 2] = true;
+        let held = (0..n).filter(|&i| fixed[3 * i] && fixed[3 * i + 1]).count();
+        assert!(held >= 5, "the test wants several held nodes, has {held}");
+        let block = |i: usize, j: usize| {
+            if i == j {
+                Mat3::identity() * (nb[i].len() as f64 * 4.0 + 0.5) + Mat3::new(0.0, 0.3, 0.1, 0.3, 0.0, -0.2, 0.1, -0.2, 0.0) * 0.1
+            } else {
+                -Mat3::identity() * (1.0 + ((i + j) % 3) as f64) + Mat3::new(0.1, 0.0, 0.2, 0.0, 0.0, 0.0, 0.2, 0.0, -0.1)
+            }
+        };
+        let assemble = |fixed: &[bool]| {
+            let mut m = BlockMatrix::new(&nb, fixed);
+            for i in 0..n {
+                m.add_block(i, i, &block(i, i));
+                for &j in nb[i].iter().filter(|&&j| j != i) {
+                    m.add_block(i, j, &block(i.max(j), i.min(j)));
+                }
+            }
+            m.apply_fixed();
+            m
+        };
+        let (m, free) = (assemble(&fixed), assemble(&vec![false; 3 * n]));
+        assert!(m.nnz() < free.nnz());
+        let mut dense = nalgebra::DMatrix::<f64>::zeros(3 * n, 3 * n);
+        // the same calls as `assemble`, each lower block and its transpose
+        for i in 0..n {
+            for j in std::iter::once(i).chain(nb[i].iter().copied().filter(|&j| j < i)) {
+                let b = block(i, j);
+                for a in 0..3 {
+                    for c in 0..3 {
+                        if i == j && c > a {
+                            continue;
+                        }
+                        dense[(3 * i + a, 3 * j + c)] += b[(a, c)];
+                        if (i, a) != (j, c) {
+                            dense[(3 * j + c, 3 * i + a)] += b[(a, c)];
+                        }
+                    }
+                }
+            }
+        }
+        for d in (0..3 * n).filter(|&d| fixed[d]) {
+            dense.row_mut(d).fill(0.0);
+            dense.column_mut(d).fill(0.0);
+            dense[(d, d)] = 1.0;
+        }
+        let b: Vec<f64> = (0..3 * n).map(|d| ((d * 7919) % 13) as f64 - 6.0).collect();
+        let reference = dense.clone().cholesky().expect("positive definite").solve(&nalgebra::DVector::from_column_slice(&b));
+        for single in [false, true] {
+            let mut chol = Cholesky::new(&m, &mesh.vertices).unwrap();
+            chol.factor(&m, single).unwrap();
+            let mut x = b.clone();
+            chol.solve(&mut x);
+            let tol = if single { 1e-5 } else { 1e-12 };
+            let err = (0..3 * n).map(|d| (x[d] - reference[d]).abs()).fold(0.0, f64::max);
+            assert!(err <= tol * reference.amax(), "single = {single}: largest error {err}");
+        }
     }
 
     #[test]

@@ -105,6 +105,25 @@ impl Default for ModelOptions {
     }
 }
 
+/// What the force pass reads of an edge with a shear layer (§4.2): its
+/// nodes and the symmetric `S_e` as (xx, yy, zz, xy, xz, yz), N/m. The
+/// force pass is bound by memory (an `Edge` and a 3×3 matrix are 104 bytes;
+/// this is 56), so it reads these rather than the model's general fields.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeCoupling {
+    pub nodes: [u32; 2],
+    pub shear: [f64; 6],
+}
+
+impl EdgeCoupling {
+    /// `S_e d`.
+    #[inline(always)]
+    pub fn apply(&self, d: &Vec3) -> Vec3 {
+        let [xx, yy, zz, xy, xz, yz] = self.shear;
+        Vec3::new(xx * d.x + xy * d.y + xz * d.z, xy * d.x + yy * d.y + yz * d.z, xz * d.x + yz * d.y + zz * d.z)
+    }
+}
+
 /// The immutable model. Per-node arrays have shape (n,), per-edge (e,).
 #[derive(Clone, Debug)]
 pub struct Model {
@@ -119,6 +138,11 @@ pub struct Model {
     pub edge_skin_stiffness: Vec<f64>,
     /// Vlasov shear-layer coupling per edge, `S_e = Σ_t c_{e,t} n_t n_tᵀ` (§4.2), N/m.
     pub edge_shear_layer: Vec<Mat3>,
+    /// The edges with a shear layer, packed for the force pass (built from
+    /// `edges` and `edge_shear_layer` by the constructors).
+    pub edge_coupling: Vec<EdgeCoupling>,
+    /// Indices into `edges` of those with a skin spring (`K_ij > 0`).
+    pub skin_edges: Vec<u32>,
     /// Node area `A_i`, m².
     pub node_area: Vec<f64>,
     /// Node normal `N_i` at rest, unit.
@@ -362,7 +386,9 @@ impl Model {
             pairs: Vec::new(),
             pair_stiffness: Vec::new(),
             element_youngs_modulus: Vec::new(),
-        })
+            edge_coupling: Vec::new(),
+            skin_edges: Vec::new(),
+        }.with_force_records())
     }
 
     pub fn n_nodes(&self) -> usize {
@@ -453,7 +479,9 @@ impl Model {
             mesh,
             material,
             options,
-        })
+            edge_coupling: Vec::new(),
+            skin_edges: Vec::new(),
+        }.with_force_records())
     }
 
     /// The default model (§13): small-strain linear elasticity on the
@@ -545,13 +573,46 @@ impl Model {
             mesh,
             material,
             options,
-        })
+            edge_coupling: Vec::new(),
+            skin_edges: Vec::new(),
+        }.with_force_records())
+    }
+
+    /// Fills `edge_coupling` and `skin_edges` from the edges' fields.
+    fn with_force_records(mut self) -> Self {
+        let m = &self.edge_shear_layer;
+        self.edge_coupling = self
+            .edges
+            .iter()
+            .enumerate()
+            .filter(|(e, _)| m[*e] != Mat3::zeros())
+            .inspect(|(e, _)| debug_assert_eq!(m[*e], m[*e].transpose(), "S_e is symmetric by construction"))
+            .map(|(e, edge)| EdgeCoupling {
+                nodes: [edge.nodes[0] as u32, edge.nodes[1] as u32],
+                shear: [m[e][(0, 0)], m[e][(1, 1)], m[e][(2, 2)], m[e][(0, 1)], m[e][(0, 2)], m[e][(1, 2)]],
+            })
+            .collect();
+        self.skin_edges = (0..self.edges.len() as u32).filter(|&e| self.edge_skin_stiffness[e as usize] > 0.0).collect();
+        self
+    }
+
+    /// Each node's neighbours in the step matrix's pattern: the ends of its
+    /// edges and of its general stiffness pairs (§8.3).
+    pub fn coupled_nodes(&self) -> Vec<Vec<usize>> {
+        let mut neighbours = vec![Vec::new(); self.n_nodes()];
+        for [i, j] in self.edges.iter().map(|e| e.nodes).chain(self.pairs.iter().copied()) {
+            neighbours[i].push(j);
+            neighbours[j].push(i);
+        }
+        neighbours
     }
 
     /// True when the forces are linear in the positions (no bulk term, no
     /// skin springs, no edge springs of a VMSS): the stiffness is constant.
+    /// (Asked twice a step: `skin_edges` holds the answer, rather than a
+    /// scan of every edge's stiffness.)
     pub fn is_linear(&self) -> bool {
-        self.bulk_modulus == 0.0 && self.options.scheme != Scheme::Vmss && self.edge_skin_stiffness.iter().all(|&k| k == 0.0)
+        self.bulk_modulus == 0.0 && self.options.scheme != Scheme::Vmss && self.skin_edges.is_empty()
     }
 
     pub fn n_dofs(&self) -> usize {

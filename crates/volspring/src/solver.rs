@@ -152,10 +152,12 @@ fn solve_with_bulk(model: &Model, state: &mut State, linear: LinearSolver, froze
     let stale = !(frozen && sc.bulk_cache_valid) || {
         // Relative change of g since the cache was built, over free dofs.
         let (mut diff, mut norm) = (0.0, 0.0);
-        for (d, v) in sc.bulk_v.iter().enumerate() {
-            let g = if model.fixed_dof[d] { 0.0 } else { sc.grad[d / 3][d % 3] };
-            diff += (g - v) * (g - v);
-            norm += v * v;
+        for ((v, g), fixed) in sc.bulk_v.chunks_exact(3).zip(&sc.grad).zip(model.fixed_dof.chunks_exact(3)) {
+            for a in 0..3 {
+                let g = if fixed[a] { 0.0 } else { g[a] };
+                diff += (g - v[a]) * (g - v[a]);
+                norm += v[a] * v[a];
+            }
         }
         diff > 4e-4 * norm
     };
@@ -302,14 +304,15 @@ pub fn step_implicit(model: &Model, state: &mut State, dt: f64, settings: &Impli
     check_dt(dt)?;
     let n = model.n_nodes();
     let h = dt;
-    state.scratch.x_prev.copy_from_slice(&state.positions);
-    // Predictor x̃ = x_n + h v_n is also the first Newton iterate.
-    for i in 0..n {
-        state.positions[i] += h * state.velocities[i];
-    }
-    for d in 0..3 * n {
-        if model.fixed_dof[d] {
-            state.positions[d / 3][d % 3] = state.scratch.x_prev[d / 3][d % 3];
+    // Predictor x̃ = x_n + h v_n (held dofs stay) is also the first Newton
+    // iterate.
+    for (i, (x, x_prev)) in state.positions.iter_mut().zip(state.scratch.x_prev.iter_mut()).enumerate() {
+        *x_prev = *x;
+        let fixed = &model.fixed_dof[3 * i..3 * i + 3];
+        for a in 0..3 {
+            if !fixed[a] {
+                x[a] += h * state.velocities[i][a];
+            }
         }
     }
     // A linear model's matrix is the same at every position (§13.3): its

@@ -71,17 +71,7 @@ impl State {
     /// The rest state of `model`: positions at rest, at rest, t = 0.
     pub fn new(model: &Model) -> Result<Self> {
         let n = model.n_nodes();
-        let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for e in &model.edges {
-            let [i, j] = e.nodes;
-            neighbours[i].push(j);
-            neighbours[j].push(i);
-        }
-        for &[i, j] in &model.pairs {
-            neighbours[i].push(j);
-            neighbours[j].push(i);
-        }
-        let matrix = BlockMatrix::new(&neighbours, &model.fixed_dof);
+        let matrix = BlockMatrix::new(&model.coupled_nodes(), &model.fixed_dof);
         let cholesky = Cholesky::new(&matrix, model.rest_positions())?;
         Ok(State {
             positions: model.rest_positions().to_vec(),

@@ -412,3 +412,50 @@ fn state_check_tells_exploded_and_inverted_states_from_rigid_motion() {
     st.positions[7].x = f64::NAN;
     assert!(check.check(&model, &st).unwrap_err().to_string().contains("non-finite"));
 }
+
+#[test]
+fn a_press_with_runtime_weights_takes_few_contact_rounds() {
+    // Regression: with the runtime weights (the nodes under the tool at 0,
+    // so the bulk's rank-one is unsymmetric) a rim node left and re-entered
+    // the active set until the rounds ran out: one step of a press on the
+    // 40,962-node icosphere took 1,756 rounds (1.7 s). The loop's weights,
+    // §7.2-§7.3: recomputed around the contact each step, the contact
+    // nodes' zeroed.
+    let mesh = volspring::shapes::icosphere(5, 0.05);
+    let zmin = mesh.vertices.iter().map(|v| v.z).fold(f64::INFINITY, f64::min);
+    let fixed: Vec<[bool; 3]> = mesh.vertices.iter().map(|v| [v.z < zmin + 0.01; 3]).collect();
+    let options = ModelOptions { fixed, gravity: Vec3::new(0.0, 0.0, -9.81), ..Default::default() };
+    let model = Model::new(mesh, Material::new(3000.0, 0.45, 0.5).unwrap(), options).unwrap();
+    let n = model.n_nodes();
+    let settings = ImplicitSettings::realtime();
+    let mut state = State::new(&model).unwrap();
+    solve_static(&model, &mut state, 50, 1e-10).unwrap();
+    let top = (0..n).max_by(|&a, &b| state.positions[a].z.total_cmp(&state.positions[b].z)).unwrap();
+    let (x0, r) = (state.positions[top], 0.008);
+    let mut weights = vec![1.0; n];
+    let mut worst = (0, 0);
+    for k in 0..60 {
+        let depth = 0.005 * (k as f64 / 40.0).min(1.0);
+        let centre = x0 + Vec3::new(0.0005 * (k as f64 * 0.3).sin(), 0.0, r - depth);
+        state.set_tool(Some(volspring::SphereTool { centre, radius: r })).unwrap();
+        step_implicit(&model, &mut state, 1.0 / 32.0, &settings).unwrap();
+        let c = &state.contact;
+        worst = worst.max((c.rounds, c.nodes.len()));
+        assert!(c.node_force.iter().all(|&l| l >= 0.0), "the tool only pushes");
+        assert!(c.converged || c.nodes.is_empty(), "step {k}: the active set did not settle in {} rounds", c.rounds);
+        if c.force.norm() > 0.0 {
+            let point = c.nodes.iter().map(|&i| state.positions[i]).sum::<Vec3>() / c.nodes.len() as f64;
+            volspring::interaction::runtime_weights(&model, &point, &-c.force, 0.02, 1.0, &mut weights).unwrap();
+            for &i in &c.nodes {
+                weights[i] = 0.0;
+            }
+            volspring::interaction::normalise_weights(&mut weights);
+            state.set_weights(&weights).unwrap();
+        }
+    }
+    // The regression is the cycling, which ran the rounds out (600, the
+    // 4m + 8 cap, unconverged): every solve above settled. How many rounds
+    // that took is reported, not bounded (it depends on the set's history).
+    println!("most rounds in a step {} ({} nodes)", worst.0, worst.1);
+    assert!(worst.1 > 5, "the press should touch several nodes");
+}
