@@ -390,3 +390,27 @@ def test_the_sphere_tool_force_keeps_to_the_limits():
     assert np.isfinite(forces).all() and mags.max() <= 0.5
     assert mags.max() > 0.49
     _assert_rate_limited(times, forces, 1000.0)
+
+
+@pytest.mark.xfail(strict=True, reason="known defect (docs/model.md §14): the contact is node on sphere, so "
+                   "a fingertip pressed deeper than its radius slips between the breast's nodes and the "
+                   "force falls to zero; a contact on the surface's triangles would hold it")
+def test_a_press_deeper_than_the_fingertip_keeps_its_contact():
+    # The default model on the default breast, the 8 mm fingertip pressed
+    # 0.5 mm a step (dt = 1/32 s) into its highest point, to 2 r: the
+    # reaction must keep growing with the depth (a press goes deeper only
+    # against a larger force) and the tool must stay in contact.
+    mesh = vs.shapes.breast_anatomical()
+    model = vs.Model(mesh, vs.Material(E=3000.0, nu=0.45, mass=0.5), fixed=vs.shapes.base_nodes(mesh))
+    sim = vs.Simulation(model, dt=1 / 32, newton_iterations=1, matrix="frozen", solver="direct-single")
+    sim.step(60)
+    x = np.asarray(sim.positions)
+    top, r = x[int(np.argmax(x[:, 2]))].astype(float), 0.008
+    forces = []
+    for k in range(33):
+        sim.set_tool(tuple(top + [0.0, 0.0, r - 0.0005 * k]), r)
+        sim.step(1)
+        forces.append(-np.asarray(sim.contact_force)[2])
+    at_r, at_2r = forces[16], forces[32]
+    assert len(sim.contact_nodes[0]) > 0, "the fingertip lost its contact"
+    assert at_2r > at_r > 0, (at_r, at_2r)

@@ -47,10 +47,15 @@ pub struct Contact {
     /// Active-set rounds the last solve took (each a k×k capacitance and
     /// its Cholesky).
     pub rounds: usize,
+    /// Whether the last solve's active set settled (else the rounds ran
+    /// out and the last set whose forces all pushed was kept).
+    pub converged: bool,
     // Complementarity scratch.
     candidates: Vec<usize>,
     cand_normal: Vec<Vec3>,
     cand_gap: Vec<f64>,
+    /// How often each candidate was dropped from the active set this solve.
+    cand_drops: Vec<u8>,
     // With a bulk rank-one: `n_jᵀ (S⁻¹u)_j`, `n_jᵀ (S⁻¹v)_j` of each
     // candidate, and `1 + vᵀS⁻¹u` (empty without).
     cand_u_normal: Vec<f64>,
@@ -175,6 +180,10 @@ impl<F: FnMut(&[usize], &mut [f64])> Compliance for Columns<'_, F> {
     }
 }
 
+/// How often a node may leave the active set in one solve before it is
+/// kept out (§14).
+const MAX_DROPS: u8 = 2;
+
 /// Solves for the contact forces given the unconstrained update `delta`
 /// (3n, m) from the current positions `x`, and adds their response
 /// to `delta`, with `compliance` the system's `S⁻¹` and `rank_one` the
@@ -255,6 +264,8 @@ pub fn solve_contact(
         contact.active.extend((0..m).filter(|&c| contact.cand_gap[c] < 0.0));
     }
     contact.gap_now.resize(m, 0.0);
+    contact.cand_drops.clear();
+    contact.cand_drops.resize(m, 0);
     contact.response.resize(3 * x.len(), 0.0);
     contact.good.clear();
     contact.good_lambda.clear();
@@ -274,12 +285,15 @@ pub fn solve_contact(
         }
         if !cholesky_solve(&contact.a, &mut contact.l, &mut contact.lambda, k) {
             // Not positive definite (rounding in a degenerate set): drop the last.
-            contact.active.pop();
+            if let Some(c) = contact.active.pop() {
+                contact.cand_drops[c] = contact.cand_drops[c].saturating_add(1);
+            }
             continue;
         }
         // Drop pulling nodes (most negative first), else add the most violated.
         if let Some((p, _)) = contact.lambda.iter().enumerate().filter(|(_, &l)| l < 0.0).min_by(|a, b| a.1.total_cmp(b.1)) {
-            contact.active.remove(p);
+            let c = contact.active.remove(p);
+            contact.cand_drops[c] = contact.cand_drops[c].saturating_add(1);
             continue;
         }
         contact.good.clear();
@@ -298,7 +312,11 @@ pub fn solve_contact(
                 g -= contact.cand_u_normal[c] * s_bulk;
             }
             contact.gap_now[c] = g;
-            if g < -tol && !contact.active[..before].contains(&c) {
+            // A node dropped twice is not taken back: it sits on the rim with
+            // no force to give, and adding it again cycles (with the runtime
+            // weights' unsymmetric rank-one, a press on the 40,962-node
+            // icosphere took 1,756 rounds, 1.7 s, in one step).
+            if g < -tol && contact.cand_drops[c] < MAX_DROPS && !contact.active[..before].contains(&c) {
                 contact.active.push(c);
             }
         }
@@ -307,6 +325,7 @@ pub fn solve_contact(
             break;
         }
     }
+    contact.converged = converged;
     if !converged {
         // The rounds ran out with the set still changing (nodes cycling in
         // and out on a rim): keep the last set whose forces all pushed, so

@@ -448,6 +448,47 @@ fn adapt_period(dt0: f64, dt: f64, cost: f64) -> f64 {
     d.max(dt0)
 }
 
+/// Fewest step costs the period is adapted on (§10).
+const MIN_COSTS: usize = 5;
+
+/// The step costs of one window of the loop (§10), for its next period.
+/// A step that refactored (a new dt, §8.3) is left out: it costs once what
+/// the period cannot change, and alone in a half second's window it sent dt
+/// to the ladder's top (the solid breast's 0.6 s refactorisation set a 1 s
+/// period, each way back down refactored again, and the body stepped at
+/// 0.6-2 Hz).
+struct StepCosts {
+    costs: Vec<f64>,
+}
+
+impl StepCosts {
+    fn new() -> Self {
+        StepCosts { costs: Vec::with_capacity(WINDOW_COSTS) }
+    }
+
+    /// One step's cost (s); `refactored`: the step factored its matrix.
+    fn record(&mut self, cost: f64, refactored: bool) {
+        if !refactored && self.costs.len() < WINDOW_COSTS {
+            self.costs.push(cost);
+        }
+    }
+
+    /// The period after this window (s), from its median cost, and the
+    /// window cleared; `dt`, with the costs kept for the next window, while
+    /// it holds fewer than `MIN_COSTS` (paused, refactoring, or steps slower
+    /// than the window: one 1.7 s step alone set a 1 s period).
+    fn next_period(&mut self, dt0: f64, dt: f64) -> f64 {
+        if self.costs.len() < MIN_COSTS {
+            return dt;
+        }
+        let mid = self.costs.len() / 2;
+        let (_, median, _) = self.costs.select_nth_unstable_by(mid, f64::total_cmp);
+        let next = adapt_period(dt0, dt, *median);
+        self.costs.clear();
+        next
+    }
+}
+
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -622,7 +663,7 @@ fn run(
     let mut period = Duration::from_secs_f64(dt);
     // The window's step costs (§10: the period follows their median, so one
     // slow step, a refactorisation or a first touch, does not move it).
-    let mut window_costs: Vec<f64> = Vec::with_capacity(WINDOW_COSTS);
+    let mut window_costs = StepCosts::new();
     const WINDOW: usize = 1000;
     let mut durations = vec![0.0f64; WINDOW];
     let mut sorted = vec![0.0f64; WINDOW];
@@ -667,6 +708,7 @@ fn run(
         // Paused: step only when a single step is asked for (once each).
         let hold = inp.paused && inp.step_generation <= step_seen;
         step_seen = step_seen.max(inp.step_generation);
+        let factorisations = tick.state.scratch.factor_generation;
         if error.is_none() && !hold {
             // A panic in a step is a fault too: the loop must outlive it.
             let outcome = catch_unwind(AssertUnwindSafe(|| tick.step(&inp)))
@@ -699,9 +741,7 @@ fn run(
             filled = (filled + 1).min(WINDOW);
             stats.steps += 1;
             window_steps += 1;
-            if window_costs.len() < WINDOW_COSTS {
-                window_costs.push(elapsed);
-            }
+            window_costs.record(elapsed, tick.state.scratch.factor_generation != factorisations);
             if elapsed > dt {
                 stats.overruns += 1;
             }
@@ -718,13 +758,7 @@ fn run(
                 stats.rate_hz = window_steps as f64 / w;
                 // §10: keep simulated time with wall time as the cost moves.
                 // (Paused, nothing was stepped: nothing to adapt to.)
-                let next_dt = if window_costs.is_empty() {
-                    dt
-                } else {
-                    let mid = window_costs.len() / 2;
-                    let (_, median, _) = window_costs.select_nth_unstable_by(mid, f64::total_cmp);
-                    adapt_period(dt0, dt, *median)
-                };
+                let next_dt = window_costs.next_period(dt0, dt);
                 if next_dt != dt {
                     dt = next_dt;
                     tick.dt = dt;
@@ -733,7 +767,6 @@ fn run(
                 }
                 window_start = Instant::now();
                 window_steps = 0;
-                window_costs.clear();
             }
         }
         {
@@ -873,5 +906,47 @@ fn run_haptic(
         out_tx.write(out);
         // 60 µs of spin: about a timer's slack at a 250 µs period.
         next = wait_for_tick(next, period, Duration::from_micros(60), &running);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refactorisation_does_not_set_the_period() {
+        // The solid breast's case: steps of 17 ms at a 32 ms period, and the
+        // 0.6 s step that refactored for it, alone in its window or among
+        // the others: the period stays (17 ms > 0.8 x 16 ms, < 0.25 x 64).
+        let (dt0, dt) = (0.001, 0.032);
+        let mut w = StepCosts::new();
+        w.record(0.6, true);
+        assert_eq!(w.next_period(dt0, dt), dt);
+        w.record(0.6, true);
+        for _ in 0..5 {
+            w.record(0.017, false);
+        }
+        assert_eq!(w.next_period(dt0, dt), dt);
+        // Nor does one slow step alone (a first touch's 1.7 s): the costs
+        // wait for enough steps, and its median is theirs.
+        w.record(1.7, false);
+        assert_eq!(w.next_period(dt0, dt), dt);
+        for _ in 0..4 {
+            w.record(0.017, false);
+        }
+        assert_eq!(w.next_period(dt0, dt), dt);
+        // What the period does follow: 5 ms steps halve it, to 16 ms.
+        for _ in 0..5 {
+            w.record(0.005, false);
+        }
+        assert_eq!(w.next_period(dt0, dt), 0.016);
+        // and the window is then empty: four 13.5 ms steps (over 80% of
+        // 16 ms) are too few, the fifth doubles it.
+        for _ in 0..4 {
+            w.record(0.0135, false);
+        }
+        assert_eq!(w.next_period(dt0, 0.016), 0.016);
+        w.record(0.0135, false);
+        assert_eq!(w.next_period(dt0, 0.016), 0.032);
     }
 }

@@ -276,7 +276,15 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
             let m = f.feedback_force.norm();
             assert!(m.is_finite() && m <= limit, "depth {depth}: {m} N over {limit} N");
             let jump = (f.feedback_force - last.feedback_force).norm();
-            let allowed = rate * ((now - read).as_secs_f64() + 2.0 * tick);
+            // Multirate: at most `rate × tick` a tick, and ticks never come
+            // closer than a period (no catch-up bursts), whatever the reader's
+            // own timing (on a loaded machine a read can be a millisecond
+            // stale). Single-rate: by the reads' clock.
+            let allowed = if config.haptic_rate_hz.is_some() {
+                rate * tick * (f.stats.haptic_ticks - last.stats.haptic_ticks) as f64
+            } else {
+                rate * ((now - read).as_secs_f64() + 2.0 * tick)
+            };
             assert!(jump <= allowed * (1.0 + 1e-9) + 1e-12, "depth {depth}: {jump} N in more than {allowed} N");
             read = now;
             assert_eq!(f.status, LoopStatus::Running, "depth {depth}: {:?}", f.error);
@@ -284,6 +292,11 @@ fn the_device_force_keeps_to_the_force_and_rate_limits() {
             last = f;
         }
         assert!(peak > 0.99 * limit, "depth {depth}: the press is far past the limit, yet {peak} N");
+        // Tick k comes no earlier than k periods after the first (§16), so a
+        // window of w >= 0.5 s holds at most w/tick + 1 ticks: the rate it
+        // reports is at most 1/tick + 1/w <= 1/tick + 2 Hz.
+        let achieved = rt.latest().stats.haptic_rate_hz;
+        assert!(achieved <= 1.0 / tick + 2.0, "depth {depth}: {achieved} Hz ticks, above the nominal rate");
         assert!(last.stats.force_limited > 0);
     }
 }
