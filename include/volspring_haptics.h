@@ -116,6 +116,27 @@ static inline uint64_t vsh_now_ns(void) {
 #endif
 }
 
+/* Sleeps until vsh_now_ns() reaches `deadline_ns` (returns at once if it
+ * has): for a client that keeps its own servo clock (a device SDK's
+ * scheduler does not need it). Windows: Sleep() to a millisecond before,
+ * then a spin, as its timer ticks are coarse. */
+static inline void vsh_sleep_until_ns(uint64_t deadline_ns) {
+#ifdef _WIN32
+    for (;;) {
+        uint64_t now = vsh_now_ns();
+        if (now >= deadline_ns) return;
+        uint64_t left = deadline_ns - now;
+        if (left > 2000000u) Sleep((DWORD)(left / 1000000u - 1u));
+    }
+#else
+    struct timespec t;
+    t.tv_sec = (time_t)(deadline_ns / 1000000000u);
+    t.tv_nsec = (long)(deadline_ns % 1000000000u);
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &t, NULL) == EINTR) {
+    }
+#endif
+}
+
 /* ---------------------------------------------------------------- little-endian fields */
 static inline void vsh_put16(uint8_t *p, uint16_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); }
 static inline void vsh_put32(uint8_t *p, uint32_t v) {

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Sets up everything the tests and the demo need, from a fresh clone:
 # a virtual environment with the package built in release mode, the web
-# viewer's npm packages, and (as root) Debian's chromium for browser tests.
+# viewer's npm packages, and (as root) Debian's chromium and MinGW-w64.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -20,10 +20,20 @@ if [ "${VOLSPRING_SKIP_WEB:-0}" != "1" ]; then
     .venv/bin/python scripts/bundle_viewer.py >/dev/null
   fi
 fi
+# Debian packages the tests use, one apt-get for those missing (as root):
+# chromium for the browser tests, MinGW-w64 to build the haptic header's
+# Windows (Winsock) branch.
+missing=()
 if [ "${VOLSPRING_SKIP_BROWSER:-0}" != "1" ] && ! command -v chromium >/dev/null 2>&1; then
+  missing+=(chromium)
+fi
+if [ "${VOLSPRING_SKIP_MINGW:-0}" != "1" ] && ! command -v x86_64-w64-mingw32-gcc >/dev/null 2>&1; then
+  missing+=(gcc-mingw-w64-x86-64)
+fi
+if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = "0" ]; then
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   else
-    echo "note: chromium is not installed and we are not root; browser tests will be skipped." >&2
+    echo "note: ${missing[*]} not installed and we are not root; the tests that need them will be skipped." >&2
   fi
 fi

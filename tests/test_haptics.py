@@ -270,6 +270,24 @@ class _Fixed:
         return dict(rate_hz=1000.0, steps=12345, status="running", force_limited=0)
 
 
+MINGW = shutil.which("x86_64-w64-mingw32-gcc")
+
+
+@pytest.mark.skipif(MINGW is None, reason="no MinGW-w64 cross compiler (scripts/setup.sh installs "
+                    "Debian's gcc-mingw-w64-x86-64 as root)")
+def test_the_c_header_and_examples_build_for_windows(tmp_path):
+    # The Winsock branch of the header (OpenHaptics and most device SDKs
+    # run on Windows): both examples compile and link against ws2_32 with
+    # every warning an error. Running them needs Windows; the protocol is
+    # the POSIX build's test below.
+    for name in ("exchange", "servo_example"):
+        out = subprocess.run([MINGW, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror",
+                              f"-I{ROOT / 'include'}", str(ROOT / "examples" / "haptics" / f"{name}.c"),
+                              "-o", str(tmp_path / f"{name}.exe"), "-lws2_32"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert (tmp_path / f"{name}.exe").read_bytes()[:2] == b"MZ"  # a Windows executable
+
+
 @pytest.mark.skipif(_cc() is None, reason="no C compiler (cc, gcc or clang) on this machine")
 def test_c_header_round_trips_with_the_bridge(tmp_path, cube):
     cc = _cc()
@@ -373,9 +391,24 @@ def test_command_line_bridge_serves_until_interrupted():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "volspring.apps.cli", "haptics", "--model", "cube", "--port",
-                             str(port), "--force-limit", "3.3", "--watchdog-ms", "80"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    # Started as a background job of a non-interactive shell is (SIGINT
+    # ignored, which Python keeps): the command must still stop on it.
+    # Regression: it slept on in its serve loop (a clean-clone run in the
+    # background hung here). -X faulthandler: a SIGABRT prints every
+    # thread's stack (see `ended`).
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "volspring.apps.cli", "haptics", "--model",
+                             "cube", "--port", str(port), "--force-limit", "3.3", "--watchdog-ms", "80"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+
+    def ended(proc):
+        # If it does not end, the failure says where each thread was.
+        try:
+            return proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            out, err = proc.communicate(timeout=30)
+            pytest.fail(f"the bridge did not stop within 30 s of Ctrl+C; its threads then:\n{err[-6000:]}")
     try:
         line = proc.stdout.readline()
         while line and "udp://" not in line:
@@ -386,14 +419,14 @@ def test_command_line_bridge_serves_until_interrupted():
             assert r.force == (0.0, 0.0, 0.0) and not r.status & P.STATUS_NO_LOOP
     finally:
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = ended(proc)
     assert proc.returncode == 0, err
     # with the viewer: the same loop serves the page and the device
     from volspring.apps.server import free_port
     import urllib.request
     web = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "volspring.apps.cli", "haptics", "--model", "cube", "--port",
-                             str(port), "--viewer", "--viewer-port", str(web), "--no-browser"],
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "volspring.apps.cli", "haptics", "--model",
+                             "cube", "--port", str(port), "--viewer", "--viewer-port", str(web), "--no-browser"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     try:
         line = proc.stdout.readline()
@@ -411,7 +444,7 @@ def test_command_line_bridge_serves_until_interrupted():
             assert resp.status == 200
     finally:
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = ended(proc)
     assert proc.returncode == 0, err
     bad = subprocess.run([sys.executable, "-m", "volspring.apps.cli", "haptics", "--watchdog-ms", "0"],
                          capture_output=True, text=True, timeout=60)

@@ -39,12 +39,7 @@ int main(int argc, char **argv) {
     uint64_t start = vsh_now_ns();
     for (int k = 0; k < count && rc == VSH_OK; k++) {
         if (rate > 0.0) {
-            uint64_t due = start + (uint64_t)((double)k * 1e9 / rate);
-            uint64_t now = vsh_now_ns();
-            if (due > now) {
-                struct timespec w = {(time_t)((due - now) / 1000000000u), (long)((due - now) % 1000000000u)};
-                nanosleep(&w, NULL);
-            }
+            vsh_sleep_until_ns(start + (uint64_t)((double)k * 1e9 / rate));
         }
         vsh_reply r;
         rc = vsh_exchange(&c, p, 0, f, &r);

@@ -185,25 +185,18 @@ int main(int argc, char **argv) {
     hdEnable(HD_FORCE_OUTPUT);
     HDSchedulerHandle h = hdScheduleAsynchronous(servo_callback, &s, HD_MAX_SCHEDULER_PRIORITY);
     hdStartScheduler();
-    struct timespec wait = {(time_t)seconds, (long)((seconds - (long)seconds) * 1e9)};
-    nanosleep(&wait, NULL);
+    vsh_sleep_until_ns(vsh_now_ns() + (uint64_t)(seconds * 1e9));
     hdStopScheduler();
     hdUnschedule(h);
     hdDisableDevice(hd);
 #else
     /* the stub's own 1 kHz clock in place of the SDK's scheduler */
-    struct timespec next;
-    clock_gettime(CLOCK_MONOTONIC, &next);
+    uint64_t start = vsh_now_ns();
     uint64_t n = (uint64_t)(seconds * 1000.0);
     for (uint64_t k = 0; k < n; k++) {
         stub_time_s = (double)k * 1e-3;
         servo_tick(&s);
-        next.tv_nsec += 1000000;
-        if (next.tv_nsec >= 1000000000) {
-            next.tv_nsec -= 1000000000;
-            next.tv_sec++;
-        }
-        clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL);
+        vsh_sleep_until_ns(start + (k + 1) * 1000000u);
     }
 #endif
     vsh_release(&s.client);

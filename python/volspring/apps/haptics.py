@@ -370,6 +370,7 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
 
     mesh, fixed, label = builtin_model(vs, model)
     p = DEFAULTS
+    _stop_on_interrupt()
     material = vs.Material(E=p["E"], nu=p["nu"], mass=p["mass"], skin=0.0)
     print(f"volspring haptics: building {label} ({len(mesh.vertices)} surface nodes) ...", flush=True)
     m = vs.Model(mesh, material, scheme=scheme, fixed=fixed, gravity=(0.0, 0.0, -9.81))
@@ -393,6 +394,19 @@ def serve_haptics(model: str = "breast", host: str = "127.0.0.1", port: int = DE
             except KeyboardInterrupt:
                 pass
     return 0
+
+
+def _stop_on_interrupt() -> None:
+    """Ctrl+C (SIGINT) and SIGTERM end the command cleanly, through the
+    KeyboardInterrupt the serve loop catches. Python keeps an ignored SIGINT
+    ignored: a job started in the background of a non-interactive shell
+    inherits it so, and there the command could not be stopped but by
+    SIGKILL (found when a clean-clone test run in the background hung)."""
+    import signal
+    if threading.current_thread() is not threading.main_thread():
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
 
 
 def _serve_with_viewer(model, host, port, scheme, watchdog_s, force_limit, force_rate_limit, viewer_port,
