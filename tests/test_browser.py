@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 CHROMIUM = "/usr/bin/chromium"
@@ -200,11 +201,16 @@ def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
     # The fingertip is rigid (docs/model.md §14): the same drag presses the
     # tissue about as deep at any E, and the force follows E (8x here; the
     # two presses start from different sags, so ask for more than 4x).
+    # A 40-pixel drag, as in the press tests above: a 60-pixel one pushes
+    # the fingertip deeper than its radius, where the node-on-sphere contact
+    # lets it slip between the breast's nodes and the force falls to zero
+    # (a known defect, docs/model.md §14; tests/test_realtime.py holds it
+    # as an expected failure).
     res = {}
     for E in (1500.0, 12000.0):
         set_E(page, E)
         page.evaluate("volspring.snapshot()")
-        res[E] = drag(page)
+        res[E] = drag(page, pixels=40)
         settle(page)
     set_E(page, 3000.0)
     # The hand feels the haptic loop's force (docs/model.md §16): before the
@@ -224,6 +230,31 @@ def test_stiffer_material_pushes_back_harder_under_the_same_drag(page):
                     ", ".join(f"E={E:g}: {res[E]['loop'].get('rate_hz', 0.0):.1f} Hz" for E in slow))
     assert not missed, {E: (r["loop"], r["dev"], r["F"]) for E, r in res.items()}
     assert res[12000.0]["F"] > 4.0 * res[1500.0]["F"], res
+    assert page.console_errors == []
+
+
+def test_a_haptic_device_is_drawn_where_it_holds_the_tool(page, srv):
+    # `volspring haptics --viewer` (docs/haptics.md): the device drives the
+    # tool through the same host, and the page draws the fingertip there
+    # (12 mm above the apex for an 8 mm tip: clear of the tissue, so it is
+    # drawn exactly at the device), and hides it when the device lets go.
+    sim = srv.server.config.app.state.demo.sim
+    settle(page)
+    x = np.asarray(sim.rt.positions(), float)
+    apex = x[int(np.argmax(x[:, 2]))]
+    p = apex + [0.0, 0.0, page.evaluate("volspring.state.tip_radius") + 0.004]
+    sim.device_probe(p)
+    try:
+        page.wait_for_function("volspring.remoteDevice !== null", timeout=10000)
+        wait_frames(page, 3)
+        h = hook(page, "{dev: volspring.remoteDevice, tool: volspring.toolCentre}")
+        # the position crosses the wire as float32: within its rounding
+        f32 = dict(rtol=2.0 ** -24, atol=0.0)
+        assert np.allclose(h["dev"], p, **f32), h
+        assert h["tool"] is not None and np.allclose(h["tool"], p, **f32), h
+    finally:
+        sim.device_release()
+    page.wait_for_function("volspring.remoteDevice === null && volspring.toolCentre === null", timeout=10000)
     assert page.console_errors == []
 
 

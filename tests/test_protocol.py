@@ -99,10 +99,13 @@ def test_frames_round_trip(n):
     rng = np.random.default_rng(n)
     pos = rng.normal(size=(n, 3)).astype(np.float32)
     force = rng.normal(size=3)
-    for cp in (None, rng.normal(size=3)):
+    for cp, device in ((None, None), (rng.normal(size=3), None), (None, rng.normal(size=3))):
         stats = {"rate_hz": 999.5, "step_median_us": 600.0, "time": 1.5, "overruns": 3}
-        f = parse_frame(pack_frame(2**32 + 5, pos, force, cp, stats))
+        f = parse_frame(pack_frame(2**32 + 5, pos, force, cp, stats, device))
         assert f["counter"] == 5 and f["n"] == n and f["contact"] == (cp is not None)
+        assert (f["device"] is None) == (device is None)
+        if device is not None:
+            assert np.allclose(f["device"], device, rtol=2.0 ** -24, atol=0.0)  # float32 rounding
         assert np.array_equal(f["positions"], pos)
         assert np.allclose(f["force"], force, rtol=1e-6)
         assert f["stats"]["rate_hz"] == 999.5 and f["stats"]["step_p99_us"] == 0.0

@@ -6,7 +6,7 @@ import { niceCeil, rampInto } from './colourmap.js';
 import { drawSeries } from './plots.js';
 import { Trainer } from './trainer.js';
 
-const HEADER_BYTES = 64;
+const HEADER_BYTES = 76;
 const MAGIC = 0x46505356; // 'VSPF' read as little-endian uint32
 const FORCE_ARROW_M_PER_N = 0.03; // arrow length per newton (the legend says so)
 const LATERAL = 0.35; // fraction of the drag that moves the probe sideways
@@ -25,7 +25,7 @@ const hook = {
   fps: 0, streamFps: 0, n: 0, generation: 0, stats: {}, state: null, errors: [], pressing: false,
   device: null, topologies: 0, building: false, paused: false, framesApplied: 0, colourMode: 'skin',
   colourScaleMm: 0, depth: null, pressTrace: [], markMode: false, caseState: null, savedCase: null,
-  cameraZ: 0, wallZ: 0, toolCentre: null, toolLag: 0,
+  cameraZ: 0, wallZ: 0, toolCentre: null, toolLag: 0, remoteDevice: null,
   send: (obj) => send(obj),
   sendRaw: (text) => { if (ws && ws.readyState === 1) ws.send(text); },
   // displacement since snapshot(): isolates the probe's effect from gravity sag
@@ -378,12 +378,14 @@ function onFrame(buf) {
 }
 
 function takeFrame(counter, flags, buf) {
-  const f = new Float32Array(buf, 16, 12);
+  const f = new Float32Array(buf, 16, 15);
   hook.frameCounter = counter;
   hook.lastForce = [f[0], f[1], f[2]];
   hook.forceMagnitude = Math.hypot(f[0], f[1], f[2]);
   hook.contact = (flags & 1) === 1;
   hook.contactPoint = hook.contact ? [f[3], f[4], f[5]] : null;
+  // a haptic device drives the tool (the page's own probe waits meanwhile)
+  hook.remoteDevice = (flags & 2) === 2 ? [f[12], f[13], f[14]] : null;
   hook.stats = { rate_hz: f[6], step_median_us: f[7], step_p99_us: f[8],
     volume_deviation_percent: f[9], time: f[10], overruns: f[11] };
   latestPositions = new Float32Array(buf, HEADER_BYTES, 3 * hook.n);
@@ -425,9 +427,10 @@ function applyFrame() {
     arrow.setLength(len, Math.min(0.3 * len, 0.012), Math.min(0.2 * len, 0.007));
     arrow.visible = true;
   } else arrow.visible = false;
-  if (hook.device) placeTool(r);
+  const centre = hook.remoteDevice || hook.device;
+  if (centre) placeTool(centre, r);
   tool.scale.setScalar(r);
-  tool.visible = !!hook.device;
+  tool.visible = !!centre;
   hook.toolCentre = tool.visible ? tool.position.toArray() : null;
   $('h-force').textContent = mag.toFixed(3);
   $('h-fvec').textContent = hook.contact
@@ -608,9 +611,9 @@ function endPress() {
 // is drawn backed off along the press, by the least that leaves every
 // drawn node outside it: where the tissue of this frame holds it, never
 // sunk in. hook.toolLag is that back-off (m; about 0 once the loop caught up).
-function placeTool(r) {
-  const c = new THREE.Vector3(...hook.device);
-  const u = drag ? drag.inward : new THREE.Vector3(0, 0, -1);
+function placeTool(centre, r) {
+  const c = new THREE.Vector3(...centre);
+  const u = drag && !hook.remoteDevice ? drag.inward : new THREE.Vector3(0, 0, -1);
   const p = latestPositions;
   let s = 0;
   for (let i = 0; i < p.length; i += 3) {

@@ -222,17 +222,21 @@ class SimulationHost:
 
     # -- a haptic device (apps/haptics.py): one tool, and the device drives
     # it while its datagrams arrive; the page's probe and release wait
-    device_live = False
+    device_position = None  # what the live device last sent, m (drawn by the page)
+
+    @property
+    def device_live(self) -> bool:
+        return self.device_position is not None
 
     def device_probe(self, position):
         with self.lock:
-            self.device_live = True
+            self.device_position = tuple(float(c) for c in position)
             if self.rt is not None:
-                self.rt.set_device(tuple(float(c) for c in position))
+                self.rt.set_device(self.device_position)
 
     def device_release(self):
         with self.lock:
-            self.device_live = False
+            self.device_position = None
             if self.rt is not None:
                 self.rt.release()
 
@@ -271,4 +275,5 @@ class SimulationHost:
             force = np.asarray(rt.feedback_force(), np.float64)
             cp = rt.contact_point()
             st = rt.stats()
-        return pack_frame(counter, pos, force, cp, st)
+            device = self.device_position
+        return pack_frame(counter, pos, force, cp, st, device)

@@ -4,9 +4,11 @@ validation, shared by the server, the tests and (in JS) web/main.js.
 
 Binary frame layout (little endian)::
 
-    uint32 magic 'VSPF' | uint32 frame counter | uint32 n nodes | uint32 flags (bit 0: contact)
+    uint32 magic 'VSPF' | uint32 frame counter | uint32 n nodes
+    uint32 flags (bit 0: contact; bit 1: a haptic device drives the tool)
     float32 force x, y, z [N] | float32 contact x, y, z [m] (NaN without contact)
     float32 rate_hz, step_median_us, step_p99_us, volume_deviation_percent, sim time [s], overruns
+    float32 device x, y, z [m] (the haptic device's tool centre; NaN without one)
     float32 positions[n * 3] [m]
 
 Client -> server messages (JSON objects, at most :data:`MAX_MESSAGE_BYTES`)::
@@ -53,8 +55,8 @@ __all__ = ["FRAME_MAGIC", "FRAME_HEADER", "HEADER_BYTES", "MAX_MESSAGE_BYTES", "
 
 #: First four bytes of every binary frame.
 FRAME_MAGIC = b"VSPF"
-#: struct format of the binary frame header (64 bytes).
-FRAME_HEADER = "<4sIII12f"
+#: struct format of the binary frame header (76 bytes).
+FRAME_HEADER = "<4sIII15f"
 HEADER_BYTES = struct.calcsize(FRAME_HEADER)
 #: Largest client message accepted (larger ones get an error).
 MAX_MESSAGE_BYTES = 64 * 1024
@@ -86,14 +88,17 @@ def shown(value, limit: int = 60) -> str:
 # --------------------------------------------------------------------------- frames
 
 def pack_frame(counter: int, positions: np.ndarray, force: Sequence[float],
-               contact_point: Optional[Sequence[float]], stats: Mapping[str, Any]) -> bytes:
-    """Encode one binary frame (the layout in the module docstring)."""
+               contact_point: Optional[Sequence[float]], stats: Mapping[str, Any],
+               device: Optional[Sequence[float]] = None) -> bytes:
+    """Encode one binary frame (the layout in the module docstring); ``device``
+    is the tool centre a haptic device holds, if one drives it."""
     pos = np.ascontiguousarray(positions, dtype="<f4")
-    flags = 0 if contact_point is None else 1
+    flags = (0 if contact_point is None else 1) | (0 if device is None else 2)
     c = (math.nan,) * 3 if contact_point is None else tuple(float(x) for x in contact_point)
+    d = (math.nan,) * 3 if device is None else tuple(float(x) for x in device)
     g = lambda k: float(stats.get(k, 0.0) or 0.0)  # noqa: E731
     head = struct.pack(FRAME_HEADER, FRAME_MAGIC, counter & 0xFFFFFFFF, len(pos), flags,
-                       *(float(x) for x in force), *c, *(g(k) for k in _STATS))
+                       *(float(x) for x in force), *c, *(g(k) for k in _STATS), *d)
     return head + pos.tobytes()
 
 
@@ -109,7 +114,8 @@ def parse_frame(data: bytes) -> Dict[str, Any]:
         raise ValueError(f"frame holds {pos.size} floats, expected {3 * n}")
     return dict(counter=counter, n=n, contact=bool(flags & 1), force=np.array(f[0:3]),
                 contact_point=np.array(f[3:6]) if flags & 1 else None,
-                stats=dict(zip(_STATS, f[6:12])), positions=pos.reshape(n, 3))
+                stats=dict(zip(_STATS, f[6:12])), device=np.array(f[12:15]) if flags & 2 else None,
+                positions=pos.reshape(n, 3))
 
 
 # --------------------------------------------------------------------------- messages
