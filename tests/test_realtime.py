@@ -392,9 +392,6 @@ def test_the_sphere_tool_force_keeps_to_the_limits():
     _assert_rate_limited(times, forces, 1000.0)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (docs/model.md §14): the contact is node on sphere, so "
-                   "a fingertip pressed deeper than its radius slips between the breast's nodes and the "
-                   "force falls to zero; a contact on the surface's triangles would hold it")
 def test_a_press_deeper_than_the_fingertip_keeps_its_contact():
     # The default model on the default breast, the 8 mm fingertip pressed
     # 0.5 mm a step (dt = 1/32 s) into its highest point, to 2 r: the
@@ -414,3 +411,8 @@ def test_a_press_deeper_than_the_fingertip_keeps_its_contact():
     at_r, at_2r = forces[16], forces[32]
     assert len(sim.contact_nodes[0]) > 0, "the fingertip lost its contact"
     assert at_2r > at_r > 0, (at_r, at_2r)
+    # Regression (docs/model.md §14.1): on nodes alone the force peaked at
+    # 11 mm and fell to zero by 18 mm as the sphere slipped between them;
+    # on the triangles and edges too, it grows at every step of the press.
+    rising = np.diff(forces[1:])
+    assert (rising > 0).all(), f"the force fell at {0.5 * (1 + np.argmin(rising) + 1)} mm: {np.round(forces, 4)}"

@@ -39,11 +39,16 @@ pub struct Contact {
     pub tool: Option<SphereTool>,
     /// Total force of the tool on the tissue, N (the device feels minus this).
     pub force: Vec3,
-    /// Nodes in contact after the last solve and their normal forces `λ_j`, N.
+    /// Nodes in contact after the last solve and the size of their forces,
+    /// N: a node's own force `λ_j`, plus its weight's share of the force on
+    /// an edge or triangle point it carries.
     pub nodes: Vec<usize>,
     pub node_force: Vec<f64>,
-    /// Node normals `n_j` (unit, out of the tool) of the contact nodes.
+    /// Directions of those forces (unit, out of the tool).
     pub node_normal: Vec<Vec3>,
+    /// Surface points in contact after the last solve: nodes, and the
+    /// points of edges and triangles the tool pressed into between them.
+    pub points: Vec<ContactPoint>,
     /// Active-set rounds the last solve took (each a k×k capacitance and
     /// its Cholesky).
     pub rounds: usize,
@@ -51,9 +56,15 @@ pub struct Contact {
     /// out and the last set whose forces all pushed was kept).
     pub converged: bool,
     // Complementarity scratch.
-    candidates: Vec<usize>,
+    candidates: Vec<ContactPoint>,
     cand_normal: Vec<Vec3>,
     cand_gap: Vec<f64>,
+    /// Candidate edges of the triangles' closest points (their key and
+    /// point), kept only where no adjacent triangle's interior point is.
+    edge_points: Vec<ContactPoint>,
+    /// Each surface node's distance from the tool's centre this solve, m.
+    node_distance: Vec<f64>,
+    batch_forces: Vec<Vec3>,
     /// How often each candidate was dropped from the active set this solve.
     cand_drops: Vec<u8>,
     // With a bulk rank-one: `n_jᵀ (S⁻¹u)_j`, `n_jᵀ (S⁻¹v)_j` of each
@@ -72,7 +83,8 @@ pub struct Contact {
     response: Vec<f64>,
     /// Whether `a` is the capacitance of the final active set.
     a_final: bool,
-    previous: Vec<usize>,
+    /// Keys (`ContactPoint::key`) of the last solve's active points.
+    previous: Vec<u64>,
     // The last active set whose forces all pushed, and those forces.
     good: Vec<usize>,
     good_lambda: Vec<f64>,
@@ -180,28 +192,271 @@ impl<F: FnMut(&[usize], &mut [f64])> Compliance for Columns<'_, F> {
     }
 }
 
-/// How often a node may leave the active set in one solve before it is
+/// A point of the surface the tool may push (§14.1): a node, or the point
+/// of an edge or of a triangle closest to the tool centre, carried by its
+/// nodes with fixed (barycentric) weights while one solve lasts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactPoint {
+    /// Surface nodes carrying the point (the first `len`).
+    pub nodes: [usize; 3],
+    /// Their weights, summing to 1.
+    pub weights: [f64; 3],
+    pub len: usize,
+    /// How far the sphere may reach past the point before it pushes, m: 0
+    /// on a node; on an edge or triangle the depth the sphere reaches when
+    /// the edge's ends or the triangle's corners lie on it (§14.1).
+    pub allowance: f64,
+    /// Which of the nodes move (a held node's compliance is zero).
+    free: [bool; 3],
+}
+
+impl ContactPoint {
+    fn node(j: usize) -> Self {
+        ContactPoint { nodes: [j, j, j], weights: [1.0, 0.0, 0.0], len: 1, allowance: 0.0, free: [true; 3] }
+    }
+
+    /// The point of an edge (`len` 2) or a triangle (3) at weights `w`.
+    fn on(nodes: [usize; 3], weights: [f64; 3], len: usize, allowance: f64, fixed_dof: &[bool]) -> Self {
+        let free = nodes.map(|j| crate::model::node_moves(fixed_dof, j));
+        ContactPoint { nodes, weights, len, allowance, free }
+    }
+
+    /// The free nodes and their weights.
+    fn free_nodes(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        (0..self.len).filter(|&k| self.free[k]).map(|k| (self.nodes[k], self.weights[k]))
+    }
+
+    /// Identifies the same node, edge or triangle across solves.
+    fn key(&self) -> u64 {
+        let mut n = self.nodes;
+        n[..self.len].sort_unstable();
+        match self.len {
+            1 => n[0] as u64,
+            2 => (1u64 << 62) | ((n[0] as u64) << 31) | n[1] as u64,
+            // 21 bits a node: unique up to 2 million surface nodes, and a
+            // collision beyond only loses a warm start.
+            _ => (2u64 << 62) | ((n[0] as u64 & 0x1f_ffff) << 42) | ((n[1] as u64 & 0x1f_ffff) << 21) | (n[2] as u64 & 0x1f_ffff),
+        }
+    }
+
+    /// The point at positions `x` (m).
+    pub fn position(&self, x: &[Vec3]) -> Vec3 {
+        (0..self.len).map(|k| self.weights[k] * x[self.nodes[k]]).sum()
+    }
+
+    /// The point's motion in a field `w` of 3 values a node (3n).
+    fn motion(&self, w: &[f64]) -> Vec3 {
+        (0..self.len).map(|k| self.weights[k] * Vec3::new(w[3 * self.nodes[k]], w[3 * self.nodes[k] + 1], w[3 * self.nodes[k] + 2])).sum()
+    }
+
+    /// Its signed distance outside the sphere, m (negative: pressed in).
+    pub fn gap(&self, x: &[Vec3], tool: &SphereTool) -> f64 {
+        (self.position(x) - tool.centre).norm() - tool.radius + self.allowance
+    }
+}
+
+/// The weights of the point of triangle `(a, b, c)` closest to `p`
+/// (Ericson, *Real-Time Collision Detection*, §5.1.5): exact zeros mark an
+/// edge's or a corner's region. None when no region holds (a NaN).
+pub fn closest_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Option<[f64; 3]> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return Some([1.0, 0.0, 0.0]);
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return Some([0.0, 1.0, 0.0]);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return Some([1.0 - v, v, 0.0]);
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return Some([0.0, 0.0, 1.0]);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return Some([1.0 - w, 0.0, w]);
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return Some([0.0, 1.0 - w, w]);
+    }
+    let sum = va + vb + vc;
+    if !(sum > 0.0) {
+        return None;
+    }
+    let (v, w) = (vb / sum, vc / sum);
+    Some([1.0 - v - w, v, w])
+}
+
+/// How far the sphere may reach past an edge's or triangle's point before it
+/// pushes, m (§14.1): the sagitta `r - √(r² - ρ²)` of the circle through
+/// its ends or corners (radius `rho`), the depth the sphere reaches past the
+/// point when they touch it. Where the nodes alone hold the sphere the
+/// point sits exactly at that limit, and rounding would decide whether it
+/// or they carry the force: `TIE` keeps it out of those ties (without it
+/// a held press cycled up to 9 active-set rounds a step, §14.1). Capped at
+/// the sagitta of `ρ = r/√2`: a face much wider than the sphere cannot
+/// wrap it, and with the full sagitta (`r` at `ρ = r`) it would never push.
+fn allowance(r: f64, rho: f64) -> f64 {
+    let rho = rho.min(std::f64::consts::FRAC_1_SQRT_2 * r);
+    r - (r * r - rho * rho).sqrt() + TIE * r
+}
+
+/// A length a point must reach past its allowance to push, in tool radii
+/// (§14.1): above the nodes' distance from the sphere that the
+/// linearisation leaves once a press is held, below any press a hand feels.
+const TIE: f64 = 1e-4;
+
+/// How often a point may leave the active set in one solve before it is
 /// kept out (§14).
 const MAX_DROPS: u8 = 2;
+
+/// The surface points near the tool into `contact.candidates` with their
+/// normals and linearised gaps (§14, §14.1).
+fn gather_candidates(
+    contact: &mut Contact,
+    tool: SphereTool,
+    x: &[Vec3],
+    n_surface: usize,
+    triangles: &[[usize; 3]],
+    fixed_dof: &[bool],
+    delta: &[f64],
+    rank_one: Option<RankOne<'_>>,
+) {
+    contact.candidates.clear();
+    contact.cand_normal.clear();
+    contact.cand_gap.clear();
+    contact.cand_u_normal.clear();
+    contact.cand_v_normal.clear();
+    contact.edge_points.clear();
+    let r = tool.radius;
+    let moves = |j: usize| crate::model::node_moves(fixed_dof, j);
+    let push = |contact: &mut Contact, point: ContactPoint, nrm: Vec3, gap: f64| {
+        // A held node moves nothing: its weight is kept for the point's
+        // position, its compliance is zero.
+        contact.candidates.push(point);
+        contact.cand_normal.push(nrm);
+        contact.cand_gap.push(gap + nrm.dot(&point.motion(delta)));
+        if let Some(ro) = rank_one {
+            contact.cand_u_normal.push(nrm.dot(&point.motion(ro.s_inv_u)));
+            contact.cand_v_normal.push(nrm.dot(&point.motion(ro.s_inv_v)));
+        }
+    };
+    contact.node_distance.resize(n_surface, 0.0);
+    for j in 0..n_surface {
+        let d = x[j] - tool.centre;
+        let dist = d.norm();
+        contact.node_distance[j] = dist;
+        if !moves(j) {
+            continue;
+        }
+        let dj = Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2]);
+        // A margin: a node just outside may be pulled in by its neighbours' forces.
+        if (dj + d).norm().min(dist) < 1.5 * r && dist > 1e-9 * r {
+            push(contact, ContactPoint::node(j), d / dist, dist - r);
+        }
+    }
+    // The points of triangles and edges nearest the centre (§14.1), where
+    // the sphere could press in between nodes. A triangle's point is no
+    // farther from the centre than its corners, and is within its longest
+    // side of each of them.
+    for tri in triangles {
+        let [a, b, c] = *tri;
+        if !(moves(a) || moves(b) || moves(c)) {
+            continue;
+        }
+        let (pa, pb, pc) = (x[a], x[b], x[c]);
+        let dist = &contact.node_distance;
+        // Squared sides: this test rejects nearly every triangle of a large
+        // surface, so it takes no square root (a 2.4x faster scan at 41k).
+        let beyond = dist[a].min(dist[b]).min(dist[c]) - 1.5 * r;
+        let longest2 = (pb - pa).norm_squared().max((pc - pb).norm_squared()).max((pa - pc).norm_squared());
+        // Only a face the centre is in front of: one the sphere has passed
+        // (a tool set down inside the body) would hold it there, pushing
+        // the tissue the wrong way.
+        if (beyond > 0.0 && beyond * beyond > longest2) || (pb - pa).cross(&(pc - pa)).dot(&(tool.centre - pa)) <= 0.0 {
+            continue;
+        }
+        let Some(w) = closest_on_triangle(tool.centre, pa, pb, pc) else { continue };
+        let inside = w.iter().filter(|&&v| v > 0.0).count();
+        let point = match inside {
+            3 => {
+                // The circumradius ρ = |ab||bc||ca| / (4 area).
+                let area2 = (pb - pa).cross(&(pc - pa)).norm();
+                let rho = (pb - pa).norm() * (pc - pb).norm() * (pa - pc).norm() / (2.0 * area2);
+                ContactPoint::on([a, b, c], w, 3, allowance(r, rho), fixed_dof)
+            }
+            2 => {
+                // The corner left out is the one of weight 0.
+                let out = (0..3).find(|&k| w[k] == 0.0).unwrap_or(2);
+                let (k0, k1) = ((out + 1) % 3, (out + 2) % 3);
+                let (i, j) = (tri[k0], tri[k1]);
+                let half = 0.5 * (x[i] - x[j]).norm();
+                contact.edge_points.push(ContactPoint::on([i, j, j], [w[k0], w[k1], 0.0], 2, allowance(r, half), fixed_dof));
+                continue;
+            }
+            _ => continue, // a corner: the node's own constraint
+        };
+        let p = point.position(x);
+        let d = p - tool.centre;
+        let dist = d.norm();
+        if dist - r + point.allowance < 0.5 * r && dist > 1e-9 * r {
+            push(contact, point, d / dist, dist - r + point.allowance);
+        }
+    }
+    // An edge's point is the closest of both its triangles when the centre
+    // is over neither's interior: keep it once, and not where an adjacent
+    // triangle's interior point (closer) already is.
+    let mut edges = std::mem::take(&mut contact.edge_points);
+    for e in 0..edges.len() {
+        let edge = edges[e];
+        let key = edge.key();
+        let seen = edges[..e].iter().any(|f| f.key() == key)
+            || contact.candidates.iter().any(|c| c.len == 3 && c.nodes.contains(&edge.nodes[0]) && c.nodes.contains(&edge.nodes[1]));
+        if seen {
+            continue;
+        }
+        let d = edge.position(x) - tool.centre;
+        let dist = d.norm();
+        if dist - r + edge.allowance < 0.5 * r && dist > 1e-9 * r {
+            push(contact, edge, d / dist, dist - r + edge.allowance);
+        }
+    }
+    edges.clear();
+    contact.edge_points = edges;
+}
 
 /// Solves for the contact forces given the unconstrained update `delta`
 /// (3n, m) from the current positions `x`, and adds their response
 /// to `delta`, with `compliance` the system's `S⁻¹` and `rank_one` the
 /// bulk's term of the system if it has one. Returns the number of nodes
 /// whose compliance needed a solve.
+#[allow(clippy::too_many_arguments)]
 pub fn solve_contact(
     contact: &mut Contact,
     x: &[Vec3],
     n_surface: usize,
+    triangles: &[[usize; 3]],
     fixed_dof: &[bool],
     delta: &mut [f64],
     rank_one: Option<RankOne<'_>>,
     compliance: &mut dyn Compliance,
 ) -> usize {
     contact.force = Vec3::zeros();
-    // The last solve's contact nodes start the next one active: a rim node
-    // then does not flip in and out between Newton iterations.
-    std::mem::swap(&mut contact.nodes, &mut contact.previous);
+    // The last solve's contact points start the next one active: a rim
+    // node then does not flip in and out between Newton iterations.
+    contact.previous.clear();
+    contact.previous.extend(contact.points.iter().map(|p| p.key()));
+    contact.points.clear();
     contact.nodes.clear();
     contact.node_force.clear();
     contact.node_normal.clear();
@@ -209,54 +464,30 @@ pub fn solve_contact(
         return 0;
     };
     contact.a_final = false;
-    // Candidates: free surface nodes whose prediction is near the sphere.
-    // The constraint is linearised about the current positions,
-    // `g_j ≈ |x_j - c| - R + n_jᵀ Δ_j` with `n_j = (x_j - c)/|x_j - c|`, so
-    // repeated solves (Newton, or the steps of a held press) converge to
-    // nodes on the sphere with forces along its true normals.
-    contact.candidates.clear();
-    contact.cand_normal.clear();
-    contact.cand_gap.clear();
-    contact.cand_u_normal.clear();
-    contact.cand_v_normal.clear();
+    // Candidates: surface points whose prediction is near the sphere. The
+    // constraint is linearised about the current positions,
+    // `g_p ≈ |x_p - c| - R + s_p + n_pᵀ Δ_p` with `n_p = (x_p - c)/|x_p - c|`,
+    // so repeated solves (Newton, or the steps of a held press) converge to
+    // points on the sphere with forces along its true normals.
     contact.rank_one_denominator = rank_one.map_or(0.0, |r| r.denominator);
+    gather_candidates(contact, tool, x, n_surface, triangles, fixed_dof, delta, rank_one);
     let r = tool.radius;
-    for j in 0..n_surface {
-        if !crate::model::node_moves(fixed_dof, j) {
-            continue;
-        }
-        let dj = Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2]);
-        let (d, dy) = (x[j] - tool.centre, x[j] + dj - tool.centre);
-        let dist = d.norm();
-        // A margin: a node just outside may be pulled in by its neighbours' forces.
-        if dy.norm().min(dist) < 1.5 * r && dist > 1e-9 * r {
-            let (nrm, gap) = (d / dist, dist - r);
-            contact.candidates.push(j);
-            contact.cand_normal.push(nrm);
-            contact.cand_gap.push(gap + nrm.dot(&dj));
-            if let Some(ro) = rank_one {
-                let at = |w: &[f64]| Vec3::new(w[3 * j], w[3 * j + 1], w[3 * j + 2]);
-                contact.cand_u_normal.push(nrm.dot(&at(ro.s_inv_u)));
-                contact.cand_v_normal.push(nrm.dot(&at(ro.s_inv_v)));
-            }
-        }
-    }
     let m = contact.candidates.len();
     if m == 0 || (contact.previous.is_empty() && contact.cand_gap.iter().all(|&g| g >= 0.0)) {
         return 0;
     }
     let mut solves = 0;
     let tol = 1e-9 * r;
-    // Active set: start with the last solve's contact nodes, which in a
+    // Active set: start with the last solve's contact points, which in a
     // press held or moved a little are the answer or near it; without them
-    // (a first touch), with every node predicted inside. (Starting with
+    // (a first touch), with every point predicted inside. (Starting with
     // both, a held press on the 40,962-node icosphere began each step with
     // the ~150 nodes its unconstrained update sank into the sphere and
     // dropped them one a round: 120 rounds of k×k capacitance and Cholesky,
     // 77 ms a step against 25 ms without the tool.)
     contact.active.clear();
     for c in 0..m {
-        if contact.previous.contains(&contact.candidates[c]) {
+        if contact.previous.contains(&contact.candidates[c].key()) {
             contact.active.push(c);
         }
     }
@@ -273,11 +504,17 @@ pub fn solve_contact(
     contact.rounds = 0;
     for _round in 0..4 * m + 8 {
         contact.rounds += 1;
-        // Compliance for the active nodes that have none yet, in one batch.
+        // Compliance for the active points' nodes that have none yet, in
+        // one batch.
         contact.batch.clear();
-        let batch = &mut contact.batch;
-        batch.extend(contact.active.iter().map(|&c| contact.candidates[c]));
-        solves += compliance.prepare(batch);
+        for &c in &contact.active {
+            for (j, _) in contact.candidates[c].free_nodes() {
+                if !contact.batch.contains(&j) {
+                    contact.batch.push(j);
+                }
+            }
+        }
+        solves += compliance.prepare(&contact.batch);
         // Capacitance matrix over the active set, then λ by Cholesky.
         let k = fill_capacitance(contact, compliance);
         for (p, &cp) in contact.active.iter().enumerate() {
@@ -290,7 +527,7 @@ pub fn solve_contact(
             }
             continue;
         }
-        // Drop pulling nodes (most negative first), else add the most violated.
+        // Drop pulling points (most negative first), else add the most violated.
         if let Some((p, _)) = contact.lambda.iter().enumerate().filter(|(_, &l)| l < 0.0).min_by(|a, b| a.1.total_cmp(b.1)) {
             let c = contact.active.remove(p);
             contact.cand_drops[c] = contact.cand_drops[c].saturating_add(1);
@@ -300,22 +537,20 @@ pub fn solve_contact(
         contact.good.extend_from_slice(&contact.active);
         contact.good_lambda.clear();
         contact.good_lambda.extend_from_slice(&contact.lambda);
-        // The motion under these forces everywhere, and every node it
+        // The motion under these forces everywhere, and every point it
         // leaves inside the sphere is added at once.
         let s_bulk = respond(contact, rank_one, compliance);
         let before = contact.active.len();
         for c in 0..m {
-            let j = contact.candidates[c];
-            let r = Vec3::new(contact.response[3 * j], contact.response[3 * j + 1], contact.response[3 * j + 2]);
-            let mut g = contact.cand_gap[c] + contact.cand_normal[c].dot(&r);
+            let mut g = contact.cand_gap[c] + contact.cand_normal[c].dot(&contact.candidates[c].motion(&contact.response));
             if !contact.cand_u_normal.is_empty() {
                 g -= contact.cand_u_normal[c] * s_bulk;
             }
             contact.gap_now[c] = g;
-            // A node dropped twice is not taken back: it sits on the rim with
-            // no force to give, and adding it again cycles (with the runtime
-            // weights' unsymmetric rank-one, a press on the 40,962-node
-            // icosphere took 1,756 rounds, 1.7 s, in one step).
+            // A point dropped twice is not taken back: it sits on the rim
+            // with no force to give, and adding it again cycles (with the
+            // runtime weights' unsymmetric rank-one, a press on the
+            // 40,962-node icosphere took 1,756 rounds, 1.7 s, in one step).
             if g < -tol && contact.cand_drops[c] < MAX_DROPS && !contact.active[..before].contains(&c) {
                 contact.active.push(c);
             }
@@ -327,9 +562,9 @@ pub fn solve_contact(
     }
     contact.converged = converged;
     if !converged {
-        // The rounds ran out with the set still changing (nodes cycling in
+        // The rounds ran out with the set still changing (points cycling in
         // and out on a rim): keep the last set whose forces all pushed, so
-        // every active node has its force and its compliance. (Indexing the
+        // every active point has its force and its compliance. (Indexing the
         // grown set past its forces panicked: a fault in the loop.)
         std::mem::swap(&mut contact.active, &mut contact.good);
         std::mem::swap(&mut contact.lambda, &mut contact.good_lambda);
@@ -337,7 +572,7 @@ pub fn solve_contact(
         respond(contact, rank_one, compliance);
     }
     contact.a_final = true;
-    // Apply: delta += Σ λ_p (S + u vᵀ)⁻¹(n_p e_p), the last response.
+    // Apply: delta += Σ λ_p (S + u vᵀ)⁻¹(n_p w_p), the last response.
     let s_bulk = bulk_share(contact, rank_one);
     for (d, dv) in delta.iter_mut().enumerate() {
         *dv += contact.response[d];
@@ -347,25 +582,45 @@ pub fn solve_contact(
             *dv -= s_bulk * z;
         }
     }
+    // The nodes' shares: a point's force is split by its weights.
+    let mut shares = std::mem::take(&mut contact.batch_forces);
+    shares.clear();
     for (p, &cp) in contact.active.iter().enumerate() {
-        let (j, nrm, lam) = (contact.candidates[cp], contact.cand_normal[cp], contact.lambda[p]);
+        let (point, nrm, lam) = (contact.candidates[cp], contact.cand_normal[cp], contact.lambda[p]);
         contact.force += lam * nrm;
-        contact.nodes.push(j);
-        contact.node_force.push(lam);
-        contact.node_normal.push(nrm);
+        contact.points.push(point);
+        for k in 0..point.len {
+            let j = point.nodes[k];
+            let f = point.weights[k] * lam * nrm;
+            match contact.nodes.iter().position(|&i| i == j) {
+                Some(q) => shares[q] += f,
+                None => {
+                    contact.nodes.push(j);
+                    shares.push(f);
+                }
+            }
+        }
     }
+    for f in &shares {
+        contact.node_force.push(f.norm());
+        contact.node_normal.push(f.try_normalize(0.0).unwrap_or_else(Vec3::zeros));
+    }
+    contact.batch_forces = shares;
     solves
 }
 
-/// `contact.response = S⁻¹ Σ_p λ_p n_p e_p` for the active set's forces;
-/// returns the bulk's share `Σ_p λ_p n_pᵀ(S⁻¹v)_p / (1 + vᵀS⁻¹u)` that
-/// Sherman-Morrison takes off along `S⁻¹u` (0 without a rank-one).
+/// `contact.response = S⁻¹ Σ_p λ_p n_p w_p` for the active set's forces
+/// (`w_p` the point's node weights); returns the bulk's share
+/// `Σ_p λ_p n_pᵀ(S⁻¹v)_p / (1 + vᵀS⁻¹u)` that Sherman-Morrison takes off
+/// along `S⁻¹u` (0 without a rank-one).
 fn respond(contact: &mut Contact, rank_one: Option<RankOne<'_>>, compliance: &mut dyn Compliance) -> f64 {
     contact.batch.clear();
     contact.active_forces.clear();
     for (p, &cp) in contact.active.iter().enumerate() {
-        contact.batch.push(contact.candidates[cp]);
-        contact.active_forces.push(contact.lambda[p] * contact.cand_normal[cp]);
+        for (j, w) in contact.candidates[cp].free_nodes() {
+            contact.batch.push(j);
+            contact.active_forces.push(w * contact.lambda[p] * contact.cand_normal[cp]);
+        }
     }
     compliance.response(&contact.batch, &contact.active_forces, &mut contact.response);
     bulk_share(contact, rank_one)
@@ -382,6 +637,15 @@ fn bulk_share(contact: &Contact, rank_one: Option<RankOne<'_>>) -> f64 {
 }
 
 impl Contact {
+    /// Forgets the last solve's contact (no tool, or a state set anew).
+    pub fn clear_result(&mut self) {
+        self.force = Vec3::zeros();
+        self.nodes.clear();
+        self.node_force.clear();
+        self.node_normal.clear();
+        self.points.clear();
+    }
+
     /// The contact stiffness the tool feels after the last solve,
     /// `K_tool = Nᵀ A⁻¹ N` (N/m, §16.1): moving the tool by `δc` with the
     /// same contact nodes changes the device's force by `-K_tool δc`. Zero
@@ -439,12 +703,18 @@ fn fill_capacitance(contact: &mut Contact, compliance: &mut dyn Compliance) -> u
     k
 }
 
-/// `n_pᵀ [(S + u vᵀ)⁻¹ (n_q e_q)]_p`: the normal motion of candidate p per
-/// newton on candidate q (m/N); both prepared.
+/// `n_pᵀ [(S + u vᵀ)⁻¹ (n_q w_q)]_p`: the normal motion of candidate point p
+/// per newton on point q (m/N), `w` their node weights; both prepared. A
+/// held node's block is zero.
 #[inline]
 fn response(c: &Contact, compliance: &mut dyn Compliance, p: usize, q: usize) -> f64 {
-    let (jp, jq) = (c.candidates[p], c.candidates[q]);
-    let mut s = c.cand_normal[p].dot(&(compliance.block(jp, jq) * c.cand_normal[q]));
+    let (pp, pq) = (&c.candidates[p], &c.candidates[q]);
+    let mut s = 0.0;
+    for (i, wi) in pp.free_nodes() {
+        for (j, wj) in pq.free_nodes() {
+            s += wi * wj * c.cand_normal[p].dot(&(compliance.block(i, j) * c.cand_normal[q]));
+        }
+    }
     if !c.cand_u_normal.is_empty() {
         // Sherman-Morrison for the bulk's rank-one (`RankOne`).
         s -= c.cand_u_normal[p] * c.cand_v_normal[q] / c.rank_one_denominator;
@@ -492,7 +762,97 @@ fn cholesky_solve(a: &[f64], l: &mut [f64], b: &mut [f64], k: usize) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::cholesky_solve;
+    use super::*;
+
+    /// `S⁻¹ = I/k` a node: each node moves by its own force over `k`.
+    struct Springs {
+        k: f64,
+    }
+
+    impl Compliance for Springs {
+        fn prepare(&mut self, _nodes: &[usize]) -> usize {
+            0
+        }
+        fn block(&mut self, i: usize, j: usize) -> Mat3 {
+            if i == j { Mat3::identity() / self.k } else { Mat3::zeros() }
+        }
+        fn response(&mut self, nodes: &[usize], forces: &[Vec3], out: &mut [f64]) {
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for (&j, f) in nodes.iter().zip(forces) {
+                for a in 0..3 {
+                    out[3 * j + a] += f[a] / self.k;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn closest_point_of_a_triangle_in_each_region() {
+        let (a, b, c) = (Vec3::zeros(), Vec3::x(), Vec3::y());
+        let w = |p: Vec3| closest_on_triangle(p, a, b, c).unwrap();
+        assert_eq!(w(Vec3::new(0.25, 0.25, 1.0)), [0.5, 0.25, 0.25]); // over the interior
+        assert_eq!(w(Vec3::new(0.5, -1.0, 0.3)), [0.5, 0.5, 0.0]); // beside edge ab
+        assert_eq!(w(Vec3::new(1.0, 1.0, 0.0)), [0.0, 0.5, 0.5]); // beside edge bc
+        assert_eq!(w(Vec3::new(-1.0, -1.0, 2.0)), [1.0, 0.0, 0.0]); // past corner a
+        assert_eq!(w(Vec3::new(2.0, -0.5, 0.0)), [0.0, 1.0, 0.0]); // past corner b
+        // A triangle flattened onto a segment still has its closest point.
+        assert_eq!(closest_on_triangle(Vec3::new(0.5, 1.0, 0.0), a, b, 2.0 * b), Some([0.5, 0.5, 0.0]));
+        assert!(closest_on_triangle(Vec3::new(f64::NAN, 0.0, 0.0), a, b, c).is_none());
+    }
+
+    #[test]
+    fn allowance_is_the_sagitta_of_a_face_whose_corners_touch_the_sphere() {
+        // A circle of radius 0.6 on a sphere of radius 1 sits 0.8 from its
+        // centre: the sphere reaches 0.2 past it.
+        assert!((allowance(1.0, 0.6) - 0.2 - TIE).abs() < 1e-15);
+        assert_eq!(allowance(2.0, 0.0), 2.0 * TIE);
+        let wide = 1.0 - std::f64::consts::FRAC_1_SQRT_2 + TIE;
+        assert!((allowance(1.0, 0.9) - wide).abs() < 1e-15 && (allowance(1.0, 5.0) - wide).abs() < 1e-15);
+    }
+
+    /// A fingertip pressed into the middle of a triangle wider than itself:
+    /// its corners stay outside the sphere, so a contact on nodes alone
+    /// feels nothing; the triangle's point takes the force.
+    #[test]
+    fn a_sphere_between_the_corners_pushes_the_triangle() {
+        let (r, k, depth) = (1.0, 50.0, 0.4);
+        // Equilateral, circumradius 3 about the origin, in the plane z = 0.
+        let x: Vec<Vec3> = (0..3)
+            .map(|i| {
+                let t = 2.0 * std::f64::consts::PI * i as f64 / 3.0;
+                Vec3::new(3.0 * t.cos(), 3.0 * t.sin(), 0.0)
+            })
+            .collect();
+        // Its outward side is +z (counter-clockwise seen from there).
+        let tool = SphereTool { centre: Vec3::new(0.0, 0.0, r - depth), radius: r };
+        let push = |triangles: &[[usize; 3]]| {
+            let mut contact = Contact { tool: Some(tool), ..Default::default() };
+            let mut delta = vec![0.0; 9];
+            solve_contact(&mut contact, &x, 3, triangles, &[false; 9], &mut delta, None, &mut Springs { k });
+            (contact, delta)
+        };
+        let (alone, delta) = push(&[]);
+        assert!(alone.points.is_empty() && alone.force == Vec3::zeros() && delta.iter().all(|&d| d == 0.0));
+
+        let (contact, delta) = push(&[[0, 1, 2]]);
+        // The point at the centroid moves by Σ w² λ / k = λ / (3k) along -z
+        // and must close the gap depth - allowance.
+        let a = allowance(r, 3.0);
+        let lambda = 3.0 * k * (depth - a);
+        assert_eq!(contact.points.len(), 1);
+        assert!((contact.force + Vec3::new(0.0, 0.0, lambda)).norm() < 1e-12 * lambda, "{:?}", contact.force);
+        // Each corner carries a third and moves by (depth - allowance).
+        for j in 0..3 {
+            assert!((delta[3 * j + 2] + (depth - a)).abs() < 1e-12 && delta[3 * j].abs() < 1e-12);
+            assert!((contact.node_force[contact.nodes.iter().position(|&i| i == j).unwrap()] - lambda / 3.0).abs() < 1e-12);
+        }
+        let moved: Vec<Vec3> = (0..3).map(|j| x[j] + Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2])).collect();
+        assert!(contact.points[0].gap(&moved, &tool).abs() < 1e-12);
+        // From behind (a sphere the face has passed), it pushes nothing.
+        let mut behind = Contact { tool: Some(SphereTool { centre: -tool.centre, radius: r }), ..Default::default() };
+        solve_contact(&mut behind, &x, 3, &[[0, 1, 2]], &[false; 9], &mut vec![0.0; 9], None, &mut Springs { k });
+        assert!(behind.points.is_empty());
+    }
 
     #[test]
     fn cholesky_solves_a_small_system_by_hand() {

@@ -228,10 +228,7 @@ impl crate::contact::Compliance for FactorPaths<'_> {
 /// the bulk rank-one by Sherman-Morrison (§8.2).
 fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Result<()> {
     if state.contact.tool.is_none() {
-        state.contact.force = Vec3::zeros();
-        state.contact.nodes.clear();
-        state.contact.node_force.clear();
-        state.contact.node_normal.clear();
+        state.contact.clear_result();
         return Ok(());
     }
     let n = model.n_nodes();
@@ -260,7 +257,7 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
         // The factor's sparse paths (§14): a node's compliance costs its
         // path to the root, and the response one backward pass.
         let mut paths = FactorPaths { cholesky: &mut sc.cholesky, fixed_dof: &model.fixed_dof };
-        crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, rank_one, &mut paths)
+        crate::contact::solve_contact(contact, positions, model.n_surface, &model.mesh.triangles, &model.fixed_dof, &mut delta, rank_one, &mut paths)
     } else {
         let crate::state::Scratch { cholesky, matrix, precond, cg, contact_columns, .. } = sc;
         let mut columns = crate::contact::Columns::new(contact_columns, generation, 3 * n, |nodes: &[usize], out: &mut [f64]| {
@@ -286,7 +283,7 @@ fn apply_contact(model: &Model, state: &mut State, linear: LinearSolver) -> Resu
                 }
             }
         });
-        crate::contact::solve_contact(contact, positions, model.n_surface, &model.fixed_dof, &mut delta, rank_one, &mut columns)
+        crate::contact::solve_contact(contact, positions, model.n_surface, &model.mesh.triangles, &model.fixed_dof, &mut delta, rank_one, &mut columns)
     };
     sc.bulk_u = bulk_u;
     sc.bulk_sv = bulk_sv;
@@ -524,7 +521,7 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
             update = update.max(d.amax());
         }
         // The constraint is linearised about the predicted positions; the
-        // press has converged when the contact nodes lie on the sphere, or
+        // press has converged when the contact points lie on the sphere, or
         // when the size of the tool's force changes by less than 0.1%: a
         // lone node under a sphere (a mesh coarser than the contact) slides
         // along it by microns an iteration long after the force has settled.
@@ -534,9 +531,7 @@ pub fn solve_static(model: &Model, state: &mut State, max_iterations: usize, tol
         contact_on_tool = settled
             || match state.contact.tool {
                 None => true,
-                Some(t) => state.contact.nodes.iter().all(|&j| {
-                    ((state.positions[j] - t.centre).norm() - t.radius).abs() <= 1e-9 * t.radius
-                }),
+                Some(t) => state.contact.points.iter().all(|p| p.gap(&state.positions, &t).abs() <= 1e-9 * t.radius),
             };
         if !state.is_finite() {
             return Err(Error::Solver("the static solve diverged (non-finite positions)".into()));

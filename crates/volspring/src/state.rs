@@ -204,10 +204,7 @@ impl State {
         self.contact.tool = tool;
         if tool.is_none() {
             // No tool, no contact forces (the static residual includes them).
-            self.contact.force = Vec3::zeros();
-            self.contact.nodes.clear();
-            self.contact.node_force.clear();
-            self.contact.node_normal.clear();
+            self.contact.clear_result();
         }
         Ok(())
     }
