@@ -72,6 +72,8 @@ pub struct Contact {
     cand_u_normal: Vec<f64>,
     cand_v_normal: Vec<f64>,
     rank_one_denominator: f64,
+    /// `A₀⁻¹ a` of `solve_capacitance` (k).
+    rank_one_scratch: Vec<f64>,
     active: Vec<usize>,
     lambda: Vec<f64>,
     a: Vec<f64>,
@@ -520,7 +522,7 @@ pub fn solve_contact(
         for (p, &cp) in contact.active.iter().enumerate() {
             contact.lambda[p] = -contact.cand_gap[cp];
         }
-        if !cholesky_solve(&contact.a, &mut contact.l, &mut contact.lambda, k) {
+        if !solve_capacitance(contact, k) {
             // Not positive definite (rounding in a degenerate set): drop the last.
             if let Some(c) = contact.active.pop() {
                 contact.cand_drops[c] = contact.cand_drops[c].saturating_add(1);
@@ -673,7 +675,7 @@ fn tool_stiffness(contact: &mut Contact) -> Mat3 {
         for (p, &cp) in contact.active.iter().enumerate() {
             contact.lambda[p] = contact.cand_normal[cp][axis];
         }
-        if !cholesky_solve(&contact.a, &mut contact.l, &mut contact.lambda, k) {
+        if !solve_capacitance(contact, k) {
             return Mat3::zeros();
         }
         for (p, &cp) in contact.active.iter().enumerate() {
@@ -703,9 +705,9 @@ fn fill_capacitance(contact: &mut Contact, compliance: &mut dyn Compliance) -> u
     k
 }
 
-/// `n_pᵀ [(S + u vᵀ)⁻¹ (n_q w_q)]_p`: the normal motion of candidate point p
-/// per newton on point q (m/N), `w` their node weights; both prepared. A
-/// held node's block is zero.
+/// `n_pᵀ [S⁻¹ (n_q w_q)]_p`: the normal motion of candidate point p per
+/// newton on point q (m/N) without the bulk's rank-one, `w` their node
+/// weights; both prepared. A held node's block is zero. Symmetric in p, q.
 #[inline]
 fn response(c: &Contact, compliance: &mut dyn Compliance, p: usize, q: usize) -> f64 {
     let (pp, pq) = (&c.candidates[p], &c.candidates[q]);
@@ -715,17 +717,61 @@ fn response(c: &Contact, compliance: &mut dyn Compliance, p: usize, q: usize) ->
             s += wi * wj * c.cand_normal[p].dot(&(compliance.block(i, j) * c.cand_normal[q]));
         }
     }
-    if !c.cand_u_normal.is_empty() {
-        // Sherman-Morrison for the bulk's rank-one (`RankOne`).
-        s -= c.cand_u_normal[p] * c.cand_v_normal[q] / c.rank_one_denominator;
-    }
     s
+}
+
+/// Solves `A y = b` in place in `contact.lambda` for the active set's
+/// capacitance `A = A₀ - a bᵀ/d` (§14): `A₀ = contact.a` the symmetric
+/// compliance part, `a_p = n_pᵀ(S⁻¹u)_p`, `b_q = n_qᵀ(S⁻¹v)_q`,
+/// `d = 1 + vᵀS⁻¹u` the bulk's rank-one (none without a bulk). By Cholesky
+/// of `A₀` and Sherman-Morrison on the k×k system, so the solve is exact
+/// when `u ≠ v`: the runtime weights' rank-one is unsymmetric, and solving
+/// its symmetrised `A` left the active points off the sphere, so the set
+/// took points in and dropped them again (111 rounds a step for a held
+/// press on the 40,962-node icosphere, 180 ms where 40 ms do). False when
+/// `A₀` is not positive definite or `A` is singular.
+fn solve_capacitance(contact: &mut Contact, k: usize) -> bool {
+    if !cholesky_factor(&contact.a, &mut contact.l, k) {
+        return false;
+    }
+    cholesky_substitute(&contact.l, &mut contact.lambda, k);
+    if contact.cand_u_normal.is_empty() {
+        return true;
+    }
+    let z = &mut contact.rank_one_scratch;
+    z.clear();
+    z.extend(contact.active.iter().map(|&c| contact.cand_u_normal[c]));
+    cholesky_substitute(&contact.l, z, k);
+    let (mut bz, mut by) = (0.0, 0.0);
+    for (p, &c) in contact.active.iter().enumerate() {
+        bz += contact.cand_v_normal[c] * z[p];
+        by += contact.cand_v_normal[c] * contact.lambda[p];
+    }
+    let denominator = contact.rank_one_denominator - bz;
+    if !(denominator.abs() > 1e-12 * contact.rank_one_denominator.abs()) {
+        return false;
+    }
+    for (y, zp) in contact.lambda.iter_mut().zip(z.iter()) {
+        *y += zp * by / denominator;
+    }
+    true
 }
 
 /// Solves the dense symmetric positive definite `A y = b` (k × k, row-major)
 /// in place in `b` with `l` as the factor's storage; false if A is not
 /// positive definite.
+#[cfg(test)]
 fn cholesky_solve(a: &[f64], l: &mut [f64], b: &mut [f64], k: usize) -> bool {
+    if !cholesky_factor(a, l, k) {
+        return false;
+    }
+    cholesky_substitute(l, b, k);
+    true
+}
+
+/// The lower Cholesky factor of the symmetric `A` (k × k, row-major) into
+/// `l`; false if A is not positive definite.
+fn cholesky_factor(a: &[f64], l: &mut [f64], k: usize) -> bool {
     for i in 0..k {
         for j in 0..=i {
             // Symmetrise: the response matrix is symmetric up to rounding.
@@ -743,6 +789,11 @@ fn cholesky_solve(a: &[f64], l: &mut [f64], b: &mut [f64], k: usize) -> bool {
             }
         }
     }
+    true
+}
+
+/// `b ← (L Lᵀ)⁻¹ b` with the factor of `cholesky_factor`.
+fn cholesky_substitute(l: &[f64], b: &mut [f64], k: usize) {
     for i in 0..k {
         let mut s = b[i];
         for p in 0..i {
@@ -757,7 +808,6 @@ fn cholesky_solve(a: &[f64], l: &mut [f64], b: &mut [f64], k: usize) -> bool {
         }
         b[i] = s / l[i * k + i];
     }
-    true
 }
 
 #[cfg(test)]
@@ -813,6 +863,45 @@ mod tests {
     /// A fingertip pressed into the middle of a triangle wider than itself:
     /// its corners stay outside the sphere, so a contact on nodes alone
     /// feels nothing; the triangle's point takes the force.
+    #[test]
+    fn an_unsymmetric_rank_one_closes_every_active_gap() {
+        // Regression: the runtime weights' bulk rank-one `u vᵀ` has u ≠ v;
+        // with it symmetrised the solved forces left the active nodes off
+        // the sphere, and a held press took 111 active-set rounds a step.
+        // Four nodes in the plane z = 0 under a sphere pressed 0.3 in, on
+        // S = k I plus u vᵀ: the forces must close each active gap, push,
+        // and satisfy (S + u vᵀ) Δ = F exactly.
+        let (r, k, depth) = (1.0, 40.0, 0.3);
+        let x = vec![Vec3::new(0.2, 0.0, 0.0), Vec3::new(-0.1, 0.25, 0.0), Vec3::new(-0.15, -0.2, 0.0), Vec3::new(0.05, 0.05, 0.0)];
+        let tool = SphereTool { centre: Vec3::new(0.0, 0.0, r - depth), radius: r };
+        let u: Vec<f64> = (0..12).map(|d| 3.0 + (d % 5) as f64).collect();
+        let v: Vec<f64> = (0..12).map(|d| if d % 3 == 2 { 2.0 } else { -0.5 * (d % 4) as f64 }).collect();
+        let s_inv_u: Vec<f64> = u.iter().map(|a| a / k).collect();
+        let s_inv_v: Vec<f64> = v.iter().map(|a| a / k).collect();
+        let denominator = 1.0 + v.iter().zip(&s_inv_u).map(|(a, b)| a * b).sum::<f64>();
+        let rank_one = RankOne { s_inv_u: &s_inv_u, s_inv_v: &s_inv_v, denominator };
+        let mut contact = Contact { tool: Some(tool), ..Default::default() };
+        let mut delta = vec![0.0; 12];
+        solve_contact(&mut contact, &x, 4, &[], &[false; 12], &mut delta, Some(rank_one), &mut Springs { k });
+        assert!(contact.converged && contact.rounds <= 2, "{} rounds", contact.rounds);
+        assert!(!contact.nodes.is_empty());
+        let mut force = vec![0.0; 12];
+        for (q, &j) in contact.nodes.iter().enumerate() {
+            assert!(contact.node_force[q] > 0.0, "node {j} pulls");
+            let d = x[j] - tool.centre;
+            let (gap, normal) = (d.norm() - r, d.normalize());
+            let dj = Vec3::new(delta[3 * j], delta[3 * j + 1], delta[3 * j + 2]);
+            assert!((gap + normal.dot(&dj)).abs() < 1e-12, "node {j} left {:e} off the sphere", gap + normal.dot(&dj));
+            for a in 0..3 {
+                force[3 * j + a] = contact.node_force[q] * contact.node_normal[q][a];
+            }
+        }
+        let v_delta: f64 = v.iter().zip(&delta).map(|(a, b)| a * b).sum();
+        for d in 0..12 {
+            assert!((k * delta[d] + u[d] * v_delta - force[d]).abs() < 1e-10, "dof {d}");
+        }
+    }
+
     #[test]
     fn a_sphere_between_the_corners_pushes_the_triangle() {
         let (r, k, depth) = (1.0, 50.0, 0.4);

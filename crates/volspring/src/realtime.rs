@@ -433,19 +433,23 @@ impl Drop for Realtime {
 const WINDOW_COSTS: usize = 512;
 
 /// The loop's step size for a measured step cost `cost` (s, the window's
-/// median), §10: the requested `dt0` when it fits, else `dt0` doubled
-/// until a step takes at most 80% of it; back down by halves when a step
-/// takes under 25%. Powers of two of `dt0`, so the frozen factor is
-/// rebuilt rarely.
+/// median), §10: the requested `dt0` when it fits, else `dt0` times a power
+/// of √2, raised until a step takes at most 80% of it and lowered while
+/// one takes under 35% (after a move either way the step sits between
+/// those bounds, so one cost never moves it back). A ladder, so the frozen
+/// factor is rebuilt rarely; √2 rather than 2, because doubling ran a body
+/// whose step takes 16 ms at a 32 ms period (31 Hz where 44 Hz fits).
 fn adapt_period(dt0: f64, dt: f64, cost: f64) -> f64 {
-    let mut d = dt;
-    while cost > 0.8 * d && d < 1.0 {
-        d *= 2.0;
+    let rung = |k: i32| dt0 * std::f64::consts::SQRT_2.powi(k);
+    // The rung `dt` is on (it is one, up to rounding).
+    let mut k = (2.0 * (dt / dt0).log2()).round().max(0.0) as i32;
+    while cost > 0.8 * rung(k) && rung(k) < 1.0 {
+        k += 1;
     }
-    while d > dt0 * 1.5 && cost < 0.25 * d {
-        d *= 0.5;
+    while k > 0 && cost < 0.35 * rung(k) {
+        k -= 1;
     }
-    d.max(dt0)
+    rung(k)
 }
 
 /// Fewest step costs the period is adapted on (§10).
@@ -917,7 +921,7 @@ mod tests {
     fn a_refactorisation_does_not_set_the_period() {
         // The solid breast's case: steps of 17 ms at a 32 ms period, and the
         // 0.6 s step that refactored for it, alone in its window or among
-        // the others: the period stays (17 ms > 0.8 x 16 ms, < 0.25 x 64).
+        // the others: the period stays (17 ms < 0.8 x 32 ms, > 0.35 x 32).
         let (dt0, dt) = (0.001, 0.032);
         let mut w = StepCosts::new();
         w.record(0.6, true);
@@ -926,7 +930,7 @@ mod tests {
         for _ in 0..5 {
             w.record(0.017, false);
         }
-        assert_eq!(w.next_period(dt0, dt), dt);
+        assert_rung(w.next_period(dt0, dt), dt);
         // Nor does one slow step alone (a first touch's 1.7 s): the costs
         // wait for enough steps, and its median is theirs.
         w.record(1.7, false);
@@ -934,19 +938,49 @@ mod tests {
         for _ in 0..4 {
             w.record(0.017, false);
         }
-        assert_eq!(w.next_period(dt0, dt), dt);
-        // What the period does follow: 5 ms steps halve it, to 16 ms.
+        assert_rung(w.next_period(dt0, dt), dt);
+        // What the period does follow: 5 ms steps lower it three rungs, to
+        // 11.3 ms (5 ms is under 35% of 32, 22.6 and 16 ms, not of 11.3).
         for _ in 0..5 {
             w.record(0.005, false);
         }
-        assert_eq!(w.next_period(dt0, dt), 0.016);
+        assert_rung(w.next_period(dt0, dt), 0.008 * std::f64::consts::SQRT_2);
         // and the window is then empty: four 13.5 ms steps (over 80% of
-        // 16 ms) are too few, the fifth doubles it.
+        // 16 ms) are too few, the fifth raises it one rung, to 16√2 ms.
         for _ in 0..4 {
             w.record(0.0135, false);
         }
         assert_eq!(w.next_period(dt0, 0.016), 0.016);
         w.record(0.0135, false);
-        assert_eq!(w.next_period(dt0, 0.016), 0.032);
+        assert_rung(w.next_period(dt0, 0.016), 0.016 * std::f64::consts::SQRT_2);
+    }
+
+    fn assert_rung(dt: f64, expected: f64) {
+        assert!((dt / expected - 1.0).abs() < 1e-12, "{dt} s, expected {expected} s");
+    }
+
+    #[test]
+    fn the_period_is_the_lowest_rung_a_step_fits_in() {
+        // Rungs of √2 from 1 ms. From below, the lowest rung a step fits in
+        // (80%): 16 ms of work in 22.6 ms (71%), not 16 (100%); 31 ms in
+        // 45.3 (68%), not 32 (97%). From any rung: one where the step takes
+        // 35-80% of it, and a rung in that band stays.
+        let (dt0, sqrt2) = (0.001, std::f64::consts::SQRT_2);
+        assert_rung(adapt_period(dt0, dt0, 0.016), 0.016 * sqrt2);
+        assert_rung(adapt_period(dt0, dt0, 0.031), 0.032 * sqrt2);
+        for start in 0..24 {
+            for cost in [0.0013, 0.004, 0.016, 0.031, 0.2] {
+                let dt = adapt_period(dt0, dt0 * sqrt2.powi(start), cost);
+                assert!(cost <= 0.8 * dt && cost >= 0.35 * dt, "{cost} s in {dt} s from rung {start}");
+            }
+        }
+        for k in 0..20 {
+            let rung = dt0 * sqrt2.powi(k);
+            for fill in [0.36, 0.5, 0.79] {
+                assert_rung(adapt_period(dt0, rung, fill * rung), rung);
+            }
+        }
+        // A step within the requested period keeps it; none goes below it.
+        assert_eq!(adapt_period(dt0, dt0, 1e-6), dt0);
     }
 }
