@@ -353,6 +353,15 @@ fn gather_candidates(
             contact.cand_v_normal.push(nrm.dot(&point.motion(ro.s_inv_v)));
         }
     };
+    // An edge's or triangle's point, kept if it is within half a radius of
+    // reaching past its allowance.
+    let offer = |contact: &mut Contact, point: ContactPoint| {
+        let d = point.position(x) - tool.centre;
+        let dist = d.norm();
+        if dist - r + point.allowance < 0.5 * r && dist > 1e-9 * r {
+            push(contact, point, d / dist, dist - r + point.allowance);
+        }
+    };
     contact.node_distance.resize(n_surface, 0.0);
     for j in 0..n_surface {
         let d = x[j] - tool.centre;
@@ -377,25 +386,28 @@ fn gather_candidates(
             continue;
         }
         let (pa, pb, pc) = (x[a], x[b], x[c]);
-        let dist = &contact.node_distance;
+        let node_distance = &contact.node_distance;
         // Squared sides: this test rejects nearly every triangle of a large
         // surface, so it takes no square root (a 2.4x faster scan at 41k).
-        let beyond = dist[a].min(dist[b]).min(dist[c]) - 1.5 * r;
+        let beyond = node_distance[a].min(node_distance[b]).min(node_distance[c]) - 1.5 * r;
         let longest2 = (pb - pa).norm_squared().max((pc - pb).norm_squared()).max((pa - pc).norm_squared());
+        if beyond > 0.0 && beyond * beyond > longest2 {
+            continue;
+        }
         // Only a face the centre is in front of: one the sphere has passed
         // (a tool set down inside the body) would hold it there, pushing
         // the tissue the wrong way.
-        if (beyond > 0.0 && beyond * beyond > longest2) || (pb - pa).cross(&(pc - pa)).dot(&(tool.centre - pa)) <= 0.0 {
+        let outward = (pb - pa).cross(&(pc - pa));
+        if outward.dot(&(tool.centre - pa)) <= 0.0 {
             continue;
         }
         let Some(w) = closest_on_triangle(tool.centre, pa, pb, pc) else { continue };
         let inside = w.iter().filter(|&&v| v > 0.0).count();
-        let point = match inside {
+        match inside {
             3 => {
                 // The circumradius ρ = |ab||bc||ca| / (4 area).
-                let area2 = (pb - pa).cross(&(pc - pa)).norm();
-                let rho = (pb - pa).norm() * (pc - pb).norm() * (pa - pc).norm() / (2.0 * area2);
-                ContactPoint::on([a, b, c], w, 3, allowance(r, rho), fixed_dof)
+                let rho = (pb - pa).norm() * (pc - pb).norm() * (pa - pc).norm() / (2.0 * outward.norm());
+                offer(contact, ContactPoint::on([a, b, c], w, 3, allowance(r, rho), fixed_dof));
             }
             2 => {
                 // The corner left out is the one of weight 0.
@@ -404,15 +416,8 @@ fn gather_candidates(
                 let (i, j) = (tri[k0], tri[k1]);
                 let half = 0.5 * (x[i] - x[j]).norm();
                 contact.edge_points.push(ContactPoint::on([i, j, j], [w[k0], w[k1], 0.0], 2, allowance(r, half), fixed_dof));
-                continue;
             }
-            _ => continue, // a corner: the node's own constraint
-        };
-        let p = point.position(x);
-        let d = p - tool.centre;
-        let dist = d.norm();
-        if dist - r + point.allowance < 0.5 * r && dist > 1e-9 * r {
-            push(contact, point, d / dist, dist - r + point.allowance);
+            _ => {} // a corner: the node's own constraint
         }
     }
     // An edge's point is the closest of both its triangles when the centre
@@ -424,13 +429,8 @@ fn gather_candidates(
         let key = edge.key();
         let seen = edges[..e].iter().any(|f| f.key() == key)
             || contact.candidates.iter().any(|c| c.len == 3 && c.nodes.contains(&edge.nodes[0]) && c.nodes.contains(&edge.nodes[1]));
-        if seen {
-            continue;
-        }
-        let d = edge.position(x) - tool.centre;
-        let dist = d.norm();
-        if dist - r + edge.allowance < 0.5 * r && dist > 1e-9 * r {
-            push(contact, edge, d / dist, dist - r + edge.allowance);
+        if !seen {
+            offer(contact, edge);
         }
     }
     edges.clear();
@@ -860,9 +860,6 @@ mod tests {
         assert!((allowance(1.0, 0.9) - wide).abs() < 1e-15 && (allowance(1.0, 5.0) - wide).abs() < 1e-15);
     }
 
-    /// A fingertip pressed into the middle of a triangle wider than itself:
-    /// its corners stay outside the sphere, so a contact on nodes alone
-    /// feels nothing; the triangle's point takes the force.
     #[test]
     fn an_unsymmetric_rank_one_closes_every_active_gap() {
         // Regression: the runtime weights' bulk rank-one `u vᵀ` has u ≠ v;
@@ -902,6 +899,9 @@ mod tests {
         }
     }
 
+    /// A fingertip pressed into the middle of a triangle wider than itself:
+    /// its corners stay outside the sphere, so a contact on nodes alone
+    /// feels nothing; the triangle's point takes the force.
     #[test]
     fn a_sphere_between_the_corners_pushes_the_triangle() {
         let (r, k, depth) = (1.0, 50.0, 0.4);
